@@ -1,0 +1,21 @@
+# kp_promp: `make demo` runs the end-to-end demo, `make test` the test suite.
+# Both create .venv first if needed (tools/bootstrap.sh; idempotent, pinned versions).
+VENV := .venv
+PY := $(VENV)/bin/python
+
+.PHONY: setup test demo bench clean
+
+setup:
+	@tools/bootstrap.sh
+
+test: setup
+	$(PY) -m pytest -q test
+
+demo: setup
+	$(PY) -m kp_promp.demo --out out/demo
+
+bench: setup
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf build install log out .pytest_cache

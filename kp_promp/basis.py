@@ -1,0 +1,359 @@
+"""Optimal basis functions of key positions (paper eq. 1, 2 and appendix eq. 12-17).
+
+For one degree of freedom the minimum-acceleration trajectory (eq. 1) through key
+positions ``y_1..y_N`` reached at knot times ``t_1 = 0 < t_2 < ... < t_N = T``, with
+boundary velocities ``ydot_1`` and ``ydot_N``, is a cubic spline that is C2 at the
+interior knots (the clamped cubic spline). It is linear in the weights
+
+    w = (y_1, ..., y_N, ydot_1, ydot_N)                      (N + 2 weights)
+
+so ``y(t) = phi(t) w`` (eq. 2). For d degrees of freedom the weights are stacked key
+position by key position, ``w = (y_1^T, ..., y_N^T, ydot_1^T, ydot_N^T)^T``, and
+``Phi(t) = phi(t) kron I_d`` (appendix, last paragraph).
+
+Construction, following the appendix:
+
+* eq. 13: on segment n the optimal acceleration is
+  ``[-(t - t_n), 1] M(h_n) [y_{n+1} - y_n - h_n v_{n+1}, v_{n+1} - v_n]^T``;
+* eq. 14-15: with the unknown knot velocities ``v`` the continuity of the acceleration
+  at the interior knots and the two boundary velocities give ``P_v v = P_w w``, hence
+  ``Omega_n = M(h_n) (wL_n + vL_n P_v^-1 P_w)``;
+* eq. 16-17: acceleration, velocity and position rows of segment n (the extracted paper
+  names them one derivative off; see NOTES.md).
+
+All of this depends on the durations only, so it is computed once per basis and stored
+as polynomial coefficients: on segment n, with ``tau = t - t_n``,
+``phi(t) = [1, tau, tau^2, tau^3] C_n`` where ``C_n`` stacks ``wl_n``,
+``vl_n P_v^-1 P_w``, ``Omega_n[1] / 2`` and ``-Omega_n[0] / 6`` (eq. 17 expanded).
+
+Stops (an extension of the paper, for repeated key positions): a stop segment is a
+dwell at whose two ends the velocity is zero instead of the acceleration being
+continuous (the acceleration may jump there, exactly as at the two ends of any
+rest-to-rest motion). Without stops the basis is exactly the paper's.
+
+Times outside ``[0, T]`` are rejected with ``ValueError``: after ``T`` a controller
+must hold explicitly rather than extrapolate a cubic.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kp_promp.validation import finite_array
+
+__all__ = ["OptimalBasis", "boundary_acceleration_rows", "boundary_acceleration_rows_dh", "energy_matrix",
+           "knot_system", "knot_velocity_map", "rest_knots_of_stops", "segment_M", "vertex_velocity"]
+
+#: Relative tolerance on ``t`` beyond ``[0, T]`` that is still accepted (rounding).
+TIME_TOLERANCE = 1e-9
+
+
+def segment_M(h: float) -> NDArray:
+    """``M(h)`` of eq. 13: inverse controllability Gramian of the double integrator.
+
+    ``M(h) = (int_0^h e^{-A tau} b b^T e^{-A^T tau} dtau)^-1
+    = 2 / h^3 [[6, 3h], [3h, 2h^2]]``.
+    """
+    return 2.0 / h**3 * np.array([[6.0, 3.0 * h], [3.0 * h, 2.0 * h * h]])
+
+
+def boundary_acceleration_rows(durations: ArrayLike) -> NDArray:
+    """Eq. 13 at both ends of every segment, as rows acting on ``[dy_n, v_n, v_{n+1}]``.
+
+    With ``dy_n = y_{n+1} - y_n`` the acceleration at the start of segment n is
+    ``rows[n, 0] @ [dy_n, v_n, v_{n+1}]`` and at its end ``rows[n, 1] @ [...]``:
+    ``[-(t - t_n), 1] M(h_n) [dy_n - h_n v_{n+1}, v_{n+1} - v_n]`` at ``t = t_n`` and
+    ``t = t_{n+1}``. With ``M(h)`` of :func:`segment_M`, ``[0, 1] M = [6/h^2, 4/h]`` and
+    ``[-h, 1] M = [-6/h^2, -2/h]``, so the rows are ``[6/h^2, -4/h, -2/h]`` and
+    ``[-6/h^2, 2/h, 4/h]``.
+
+    Returns
+    -------
+    rows : ndarray, shape (N-1, 2, 3)
+    """
+    h = np.asarray(durations, dtype=float)[:, None]
+    start = np.hstack([6.0 / h**2, -4.0 / h, -2.0 / h])
+    end = np.hstack([-6.0 / h**2, 2.0 / h, 4.0 / h])
+    return np.stack([start, end], axis=1)
+
+
+def boundary_acceleration_rows_dh(durations: ArrayLike) -> NDArray:
+    """Derivative of :func:`boundary_acceleration_rows` with respect to ``h_n``.
+
+    ``d/dh [6/h^2, -4/h, -2/h] = [-12/h^3, 4/h^2, 2/h^2]`` and
+    ``d/dh [-6/h^2, 2/h, 4/h] = [12/h^3, -2/h^2, -4/h^2]``; shape (N-1, 2, 3).
+    """
+    h = np.asarray(durations, dtype=float)[:, None]
+    start = np.hstack([-12.0 / h**3, 4.0 / h**2, 2.0 / h**2])
+    end = np.hstack([12.0 / h**3, -2.0 / h**2, -4.0 / h**2])
+    return np.stack([start, end], axis=1)
+
+
+def knot_system(durations: ArrayLike, rest_knots: Iterable[int] = ()) -> tuple[NDArray, NDArray]:
+    """``P_v`` and ``P_w`` of eq. 15 for one DoF: the knot velocities solve ``P_v v = P_w w``.
+
+    Row 0 and row N-1 set the boundary velocities ``v_1 = ydot_1``, ``v_N = ydot_N``.
+    Interior row k states that the acceleration at the end of segment k-1 equals the
+    one at the start of segment k (eq. 14), or ``v_k = 0`` at a rest knot.
+
+    Returns
+    -------
+    P_v : ndarray, shape (N, N)
+    P_w : ndarray, shape (N, N+2)
+    """
+    h = np.asarray(durations, dtype=float)
+    n_key = h.size + 1
+    rows = boundary_acceleration_rows(h)
+    p_v = np.zeros((n_key, n_key))
+    p_w = np.zeros((n_key, n_key + 2))
+    p_v[0, 0], p_w[0, n_key] = 1.0, 1.0
+    p_v[-1, -1], p_w[-1, n_key + 1] = 1.0, 1.0
+    k = np.arange(1, n_key - 1)
+    end, start = rows[k - 1, 1], rows[k, 0]  # (N-2, 3) each
+    # end @ [y_k - y_{k-1}, v_{k-1}, v_k] - start @ [y_{k+1} - y_k, v_k, v_{k+1}] = 0
+    p_v[k, k - 1], p_v[k, k], p_v[k, k + 1] = end[:, 1], end[:, 2] - start[:, 1], -start[:, 2]
+    p_w[k, k - 1], p_w[k, k], p_w[k, k + 1] = end[:, 0], -end[:, 0] - start[:, 0], start[:, 0]
+    rest = np.array(sorted(set(rest_knots)), dtype=int)
+    if rest.size:
+        p_v[rest], p_w[rest] = 0.0, 0.0
+        p_v[rest, rest] = 1.0
+    return p_v, p_w
+
+
+def knot_velocity_map(durations: ArrayLike, rest_knots: Iterable[int] = ()) -> NDArray:
+    """``G = P_v^-1 P_w`` (eq. 15): the knot velocities ``v = G w`` for one DoF, (N, N+2)."""
+    return np.linalg.solve(*knot_system(durations, rest_knots))
+
+
+def rest_knots_of_stops(stops: Iterable[int], n_segments: int) -> tuple[int, ...]:
+    """Interior knots at the ends of stop segments (where the velocity is zero)."""
+    return tuple(sorted({k for s in stops for k in (s, s + 1) if 0 < k < n_segments}))
+
+
+def energy_matrix(durations: ArrayLike, stops: Iterable[int] = ()) -> NDArray:
+    """Gram matrix ``Q`` with ``int_0^T ydd(t)^2 dt = w^T Q w`` for one DoF (eq. 1's cost).
+
+    The acceleration is linear on each segment, so the integral is exact:
+    ``int_0^h (a0 + (a1 - a0) tau / h)^2 dtau = h (a0^2 + a0 a1 + a1^2) / 3``.
+    """
+    basis = OptimalBasis(durations, 1, stops)
+    a0, a1 = basis.acceleration_rows()
+    q = np.zeros((basis.n_weights, basis.n_weights))
+    for h, r0, r1 in zip(basis.durations, a0, a1):
+        q += h / 3.0 * (np.outer(r0, r0) + 0.5 * (np.outer(r0, r1) + np.outer(r1, r0)) + np.outer(r1, r1))
+    return q
+
+
+class OptimalBasis:
+    """Optimal basis functions ``Phi(t)`` for given segment durations (eq. 2, 12-17).
+
+    Parameters
+    ----------
+    durations : array_like, shape (N-1,)
+        Time between consecutive key positions, ``h_n = t_{n+1} - t_n > 0``.
+    n_dof : int
+        Number of degrees of freedom d (3 for an end-effector position).
+    stops : iterable of int, optional
+        Segments (0..N-2) at whose two ends the trajectory rests (zero velocity), for a
+        dwell between repeated key positions; see the module docstring. Empty by
+        default, which is exactly the paper's basis.
+
+    Attributes
+    ----------
+    durations : ndarray, shape (N-1,)
+    knots : ndarray, shape (N,)
+        Knot times ``t_n``, ``knots[0] = 0`` and ``knots[-1] = T``.
+    velocity_map : ndarray, shape (N, N+2)
+        ``P_v^-1 P_w`` of eq. 15: the knot velocities of weights ``w`` (1 DoF).
+    coefficients : ndarray, shape (N-1, 4, N+2)
+        Per segment the rows ``C_n`` of ``y(t) = [1, tau, tau^2, tau^3] C_n w`` (1 DoF).
+    """
+
+    def __init__(self, durations: ArrayLike, n_dof: int, stops: Iterable[int] = ()):
+        h = finite_array(durations, "durations", ndim=1)
+        if h.size < 1:
+            raise ValueError("durations: need at least one segment (two key positions)")
+        if np.any(h <= 0.0):
+            raise ValueError(f"durations: every duration must be positive, got {h.tolist()}")
+        if isinstance(n_dof, bool) or int(n_dof) != n_dof or n_dof < 1:
+            raise ValueError(f"n_dof: must be a positive integer, got {n_dof!r}")
+        stop_list = sorted({int(k) for k in stops})
+        if any(k < 0 or k >= h.size for k in stop_list):
+            raise ValueError(f"stops: must be segment indices 0..{h.size - 1}, got {stop_list}")
+        self.durations = h
+        self.n_dof = int(n_dof)
+        self.stops = tuple(stop_list)
+        self.rest_knots = rest_knots_of_stops(stop_list, h.size)
+        self.knots = np.concatenate(([0.0], np.cumsum(h)))
+        self.velocity_map = knot_velocity_map(h, self.rest_knots)
+        self.coefficients = self._polynomial_coefficients()
+
+    @property
+    def n_key_positions(self) -> int:
+        """N, the number of key positions."""
+        return self.durations.size + 1
+
+    @property
+    def n_weights(self) -> int:
+        """Weights per DoF, N + 2."""
+        return self.durations.size + 3
+
+    @property
+    def duration(self) -> float:
+        """Total duration T = sum(h)."""
+        return float(self.knots[-1])
+
+    def _polynomial_coefficients(self) -> NDArray:
+        """``C_n`` of every segment: eq. 15-17 expanded in powers of ``tau``.
+
+        ``Omega_n = M(h_n) (wL_n + vL_n P_v^-1 P_w)`` (eq. 15); the position row of eq. 17
+        is ``[-tau^3/6, tau^2/2] Omega_n + tau vl_n P_v^-1 P_w + wl_n``.
+        """
+        n_key = self.n_key_positions
+        g = self.velocity_map
+        coefficients = np.zeros((n_key - 1, 4, n_key + 2))
+        for n, h in enumerate(self.durations):
+            w_l = np.zeros((2, n_key + 2))
+            w_l[0, n], w_l[0, n + 1] = -1.0, 1.0  # wL_n w = [y_{n+1} - y_n, 0]
+            v_l_g = np.stack([-h * g[n + 1], g[n + 1] - g[n]])  # vL_n G w = [-h v_{n+1}, v_{n+1} - v_n]
+            omega = segment_M(h) @ (w_l + v_l_g)
+            coefficients[n, 0, n] = 1.0
+            coefficients[n, 1] = g[n]
+            coefficients[n, 2] = 0.5 * omega[1]
+            coefficients[n, 3] = -omega[0] / 6.0
+        return coefficients
+
+    def acceleration_rows(self) -> tuple[NDArray, NDArray]:
+        """Acceleration rows at the start and at the end of every segment, each (N-1, N+2)."""
+        start = 2.0 * self.coefficients[:, 2]
+        return start, start + 6.0 * self.coefficients[:, 3] * self.durations[:, None]
+
+    def segment_index(self, t: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Segment index and local time ``tau = t - t_n`` for each time.
+
+        A time exactly on an interior knot belongs to the segment that starts there;
+        ``T`` belongs to the last segment.
+
+        Raises
+        ------
+        ValueError
+            For non-finite times or times outside ``[0, T]``.
+        """
+        times = finite_array(t, "t", ndim=1)
+        tol = TIME_TOLERANCE * max(self.duration, 1.0)
+        if times.size and (times.min() < -tol or times.max() > self.duration + tol):
+            raise ValueError(
+                f"t: times must lie in [0, T] = [0, {self.duration:.6g}], "
+                f"got [{times.min():.6g}, {times.max():.6g}]")
+        times = np.clip(times, 0.0, self.duration)
+        index = np.clip(np.searchsorted(self.knots, times, side="right") - 1, 0, self.durations.size - 1)
+        return index, times - self.knots[index]
+
+    def rows(self, t: ArrayLike, derivative: int = 0) -> NDArray:
+        """Per-DoF basis rows ``phi(t)``, shape ``(len(t), N+2)``.
+
+        ``derivative`` 0, 1 or 2 gives position, velocity or acceleration rows.
+        """
+        if derivative not in (0, 1, 2):
+            raise ValueError(f"derivative: must be 0, 1 or 2, got {derivative!r}")
+        index, tau = self.segment_index(t)
+        powers = _power_rows(tau, derivative)  # (T, 4)
+        return np.einsum("tk,tkw->tw", powers, self.coefficients[index])
+
+    def _kron(self, t: ArrayLike, derivative: int) -> NDArray:
+        rows = self.rows(t, derivative)
+        full = np.kron(rows[:, None, :], np.eye(self.n_dof)[None])  # (T, d, (N+2) d)
+        return full[0] if np.ndim(t) == 0 else full
+
+    def phi(self, t: ArrayLike) -> NDArray:
+        """Position basis ``Phi(t) = phi(t) kron I_d`` (eq. 2, 17).
+
+        Returns shape ``(len(t), d, (N+2) d)``, or ``(d, (N+2) d)`` for a scalar ``t``.
+        """
+        return self._kron(t, 0)
+
+    def phi_dot(self, t: ArrayLike) -> NDArray:
+        """Velocity basis ``dPhi/dt`` (eq. 17), shapes as :meth:`phi`."""
+        return self._kron(t, 1)
+
+    def phi_ddot(self, t: ArrayLike) -> NDArray:
+        """Acceleration basis ``d^2Phi/dt^2`` (eq. 16), shapes as :meth:`phi`."""
+        return self._kron(t, 2)
+
+    def weight_matrix(self, w: ArrayLike) -> NDArray:
+        """Stacked weights ``w``, shape (..., (N+2) d), as rows per weight (..., N+2, d).
+
+        An array already shaped (N+2, d) is returned as it is.
+        """
+        weights = finite_array(w, "w")
+        if weights.shape == (self.n_weights, self.n_dof):
+            return weights
+        if weights.ndim == 0 or weights.shape[-1] != self.n_weights * self.n_dof:
+            raise ValueError(
+                f"w: expected {self.n_weights * self.n_dof} stacked weights "
+                f"(N+2 = {self.n_weights} times d = {self.n_dof}), got shape {weights.shape}")
+        return weights.reshape(weights.shape[:-1] + (self.n_weights, self.n_dof))
+
+    def trajectory(self, w: ArrayLike, t: ArrayLike, derivative: int = 0) -> NDArray:
+        """``Phi(t) w`` (or its derivative) without forming the Kronecker product.
+
+        Returns shape ``(len(t), d)``, or ``(d,)`` for a scalar ``t``.
+        """
+        out = self.rows(t, derivative) @ self.weight_matrix(w)
+        return out[0] if np.ndim(t) == 0 else out
+
+    def knot_velocities(self, w: ArrayLike) -> NDArray:
+        """Velocities at the knots, ``v = P_v^-1 P_w w`` per DoF, shape (N, d)."""
+        return self.velocity_map @ self.weight_matrix(w)
+
+    def segment_accelerations(self, w: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Accelerations at the start and end of every segment, each (N-1, d)."""
+        weights = self.weight_matrix(w)
+        start, end = self.acceleration_rows()
+        return start @ weights, end @ weights
+
+    def extrema(self, w: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Exact per-segment maxima of ``|velocity|`` and ``|acceleration|``.
+
+        The acceleration is linear on a segment, so ``|a|`` peaks at an end. The
+        velocity is quadratic, so ``|v|`` peaks at an end or at the vertex where the
+        acceleration changes sign inside the segment.
+
+        Returns
+        -------
+        max_velocity, max_acceleration : ndarray, each shape (N-1, d)
+        """
+        v = self.knot_velocities(w)
+        a0, a1 = self.segment_accelerations(w)
+        vertex = vertex_velocity(v[:-1], a0, a1, self.durations[:, None])
+        max_v = np.maximum(np.maximum(np.abs(v[:-1]), np.abs(v[1:])), np.abs(vertex))
+        return max_v, np.maximum(np.abs(a0), np.abs(a1))
+
+
+def vertex_velocity(v0: NDArray, a0: NDArray, a1: NDArray, h: NDArray) -> NDArray:
+    """Velocity at the stationary point of a segment's quadratic velocity, clamped.
+
+    On ``[0, h]`` the velocity is ``v0 + a0 tau + (a1 - a0) tau^2 / (2 h)``; its vertex
+    is at ``tau* = a0 h / (a0 - a1)``. With ``tau*`` clamped to ``[0, h]`` this is the
+    velocity's extremum inside the segment when there is one and an end velocity
+    otherwise, and it is continuously differentiable in the segment's parameters (at
+    the switch the velocity is stationary).
+    """
+    da = a0 - a1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(np.abs(da) > 0.0, a0 * h / np.where(da == 0.0, 1.0, da), 0.0)
+    tau = np.clip(tau, 0.0, h)
+    return v0 + a0 * tau - da * tau * tau / (2.0 * h)
+
+
+def _power_rows(tau: NDArray, derivative: int) -> NDArray:
+    """Rows ``d^k/dtau^k [1, tau, tau^2, tau^3]``, shape (len(tau), 4)."""
+    one, zero = np.ones_like(tau), np.zeros_like(tau)
+    if derivative == 0:
+        return np.stack([one, tau, tau * tau, tau**3], axis=1)
+    if derivative == 1:
+        return np.stack([zero, one, 2.0 * tau, 3.0 * tau * tau], axis=1)
+    return np.stack([zero, zero, 2.0 * one, 6.0 * tau], axis=1)

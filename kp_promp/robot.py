@@ -1,0 +1,179 @@
+"""The Franka Emika Panda: model files, names, limits and Pinocchio kinematics/dynamics.
+
+One description shared by the controller, the recorder (forward kinematics) and the
+MuJoCo bridge, so that all of them agree on joint order, frames and limits. The model
+is the URDF of the ``example-robot-data`` wheel (data only).
+
+Frames: positions are expressed in ``panda_link0`` (the robot base). The end-effector
+frame is ``panda_hand_tcp``, 0.1034 m along the hand's z axis: the point between the
+fingertips, as Franka's own TCP.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["ARM_JOINTS", "BASE_FRAME", "EE_FRAME", "FINGER_JOINTS", "JOINT_NAMES", "PandaLimits",
+           "PandaModel", "READY_CONFIGURATION", "TORQUE_LIMITS", "TORQUE_RATE_LIMIT", "panda_description_dir",
+           "panda_limits", "panda_urdf_path"]
+
+ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
+#: Joint order of ``/joint_states``.
+JOINT_NAMES: tuple[str, ...] = ARM_JOINTS + FINGER_JOINTS
+BASE_FRAME = "panda_link0"
+EE_FRAME = "panda_hand_tcp"
+#: Franka's "ready" pose, the usual start configuration.
+READY_CONFIGURATION = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+#: Joint torque limits (Nm), from Franka's datasheet.
+TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+#: Joint torque rate limit (Nm/s), from Franka's datasheet.
+TORQUE_RATE_LIMIT = 1000.0
+#: Fully open finger joint position (m, per finger).
+FINGER_OPEN = 0.04
+
+
+def panda_description_dir() -> Path:
+    """``panda_description`` of the example-robot-data wheel (under ``cmeel.prefix``)."""
+    relative = Path("cmeel.prefix", "share", "example-robot-data", "robots", "panda_description")
+    for entry in map(Path, sys.path):
+        candidate = entry / relative
+        if (candidate / "urdf" / "panda.urdf").is_file():
+            return candidate
+    raise FileNotFoundError(
+        "example-robot-data is not installed: no cmeel.prefix/share/example-robot-data/robots/panda_description "
+        "on sys.path (pip install example-robot-data)")
+
+
+def panda_urdf_path() -> Path:
+    """The Panda URDF (arm, hand and fingers; collision meshes and boxes)."""
+    return panda_description_dir() / "urdf" / "panda.urdf"
+
+
+@dataclass(frozen=True)
+class PandaLimits:
+    """Joint limits of the 7 arm joints, read from the URDF; torques from Franka."""
+
+    position_lower: NDArray
+    position_upper: NDArray
+    velocity: NDArray
+    torque: NDArray
+    torque_rate: float
+
+
+@lru_cache(maxsize=1)
+def _full_model():
+    import pinocchio as pin
+    return pin.buildModelFromUrdf(str(panda_urdf_path()))
+
+
+def panda_limits() -> PandaLimits:
+    """Position and velocity limits of the arm joints (URDF), torque limits (Franka)."""
+    model = _full_model()
+    idx = [model.getJointId(name) for name in ARM_JOINTS]
+    q_idx = [model.joints[i].idx_q for i in idx]
+    v_idx = [model.joints[i].idx_v for i in idx]
+    return PandaLimits(position_lower=np.array(model.lowerPositionLimit[q_idx]),
+                       position_upper=np.array(model.upperPositionLimit[q_idx]),
+                       velocity=np.array(model.velocityLimit[v_idx]),
+                       torque=TORQUE_LIMITS.copy(), torque_rate=TORQUE_RATE_LIMIT)
+
+
+class PandaModel:
+    """Pinocchio model of the arm with the fingers locked, and its end-effector frame.
+
+    Parameters
+    ----------
+    finger_position : float
+        Finger joint position (m) at which the fingers are locked in the reduced model;
+        their mass stays part of the hand.
+    ee_frame : str
+        Frame controlled as the end effector.
+
+    All methods take the 7 arm joint positions ``q`` (and velocities ``dq``) in the
+    order of :data:`ARM_JOINTS`; Jacobians are in ``LOCAL_WORLD_ALIGNED`` (the base's
+    axes at the frame's origin), the convention of the controller.
+    """
+
+    def __init__(self, finger_position: float = FINGER_OPEN, ee_frame: str = EE_FRAME):
+        import pinocchio as pin
+        self._pin = pin
+        full = _full_model()
+        lock = [full.getJointId(name) for name in FINGER_JOINTS]
+        q_ref = pin.neutral(full)
+        for joint in lock:
+            q_ref[full.joints[joint].idx_q] = finger_position
+        self.model = pin.buildReducedModel(full, lock, q_ref)
+        self.data = self.model.createData()
+        if not self.model.existFrame(ee_frame):
+            raise ValueError(f"ee_frame: no frame {ee_frame!r} in the Panda model")
+        self.ee_frame = ee_frame
+        self.ee_id = self.model.getFrameId(ee_frame)
+        self.nq = self.model.nq
+
+    def _check(self, q: ArrayLike, name: str = "q") -> NDArray:
+        array = np.asarray(q, dtype=float)
+        if array.shape != (self.nq,):
+            raise ValueError(f"{name}: expected {self.nq} arm joint values, got shape {array.shape}")
+        return array
+
+    def forward_kinematics(self, q: ArrayLike) -> tuple[NDArray, NDArray]:
+        """End-effector position (3,) and rotation matrix (3, 3) in the base frame."""
+        pin = self._pin
+        pin.framesForwardKinematics(self.model, self.data, self._check(q))
+        placement = self.data.oMf[self.ee_id]
+        return placement.translation.copy(), placement.rotation.copy()
+
+    def kinematics(self, q: ArrayLike, dq: ArrayLike) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Everything the controller needs about the end effector at ``(q, dq)``.
+
+        Returns
+        -------
+        position : ndarray (3,)
+        rotation : ndarray (3, 3)
+        jacobian : ndarray (6, 7)
+            Linear rows first, then angular (LOCAL_WORLD_ALIGNED).
+        bias_acceleration : ndarray (6,)
+            ``Jdot dq``: the frame's classical acceleration at zero joint acceleration.
+        """
+        pin = self._pin
+        q, dq = self._check(q), self._check(dq, "dq")
+        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        pin.forwardKinematics(self.model, self.data, q, dq, np.zeros(self.nq))
+        pin.updateFramePlacements(self.model, self.data)
+        jacobian = pin.computeFrameJacobian(self.model, self.data, q, self.ee_id, frame)
+        bias = pin.getFrameClassicalAcceleration(self.model, self.data, self.ee_id, frame).vector
+        placement = self.data.oMf[self.ee_id]
+        return placement.translation.copy(), placement.rotation.copy(), jacobian.copy(), np.array(bias)
+
+    def inverse_dynamics(self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, gravity: bool = False) -> NDArray:
+        """Joint torques ``M(q) ddq + C(q, dq) dq (+ g(q))`` by RNEA, shape (7,).
+
+        With ``gravity=False`` (default) the gravity torque is left out, as the Panda's
+        own controller compensates it.
+        """
+        pin = self._pin
+        q, dq, ddq = self._check(q), self._check(dq, "dq"), self._check(ddq, "ddq")
+        tau = pin.rnea(self.model, self.data, q, dq, ddq)
+        if not gravity:
+            tau = tau - pin.computeGeneralizedGravity(self.model, self.data, q)
+        return np.array(tau)
+
+    def mass_matrix(self, q: ArrayLike) -> NDArray:
+        """Joint-space inertia ``M(q)`` (CRBA, symmetrised), shape (7, 7)."""
+        m = self._pin.crba(self.model, self.data, self._check(q))
+        return np.triu(m) + np.triu(m, 1).T
+
+    def forward_dynamics(self, q: ArrayLike, dq: ArrayLike, tau: ArrayLike, gravity_compensated: bool = True) -> NDArray:
+        """Joint accelerations by ABA for torques ``tau`` (gravity compensated by default)."""
+        pin = self._pin
+        q, dq, tau = self._check(q), self._check(dq, "dq"), self._check(tau, "tau")
+        if gravity_compensated:
+            tau = tau + pin.computeGeneralizedGravity(self.model, self.data, q)
+        return np.array(pin.aba(self.model, self.data, q, dq, tau))

@@ -1,0 +1,68 @@
+"""Test isolation for every run (see DESIGN.md, "Test isolation").
+
+Each pytest process takes a ROS domain of its own (1..101) by holding an exclusive lock
+file for it, and keeps discovery on localhost, so concurrent runs never see each other
+or the network. Child processes inherit the environment whole.
+"""
+
+import fcntl
+import os
+import random
+import tempfile
+
+_domain_lock = None
+
+
+def _claim_domain() -> int:
+    global _domain_lock
+    candidates = list(range(1, 102))
+    random.Random(os.getpid()).shuffle(candidates)
+    for domain in candidates:
+        handle = open(os.path.join(tempfile.gettempdir(), f"kp_promp_ros_domain_{domain}.lock"), "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _domain_lock = handle  # held (and released by the OS) for the life of this process
+        return domain
+    raise RuntimeError("all ROS domains 1..101 are taken by other test runs")
+
+
+if "KP_PROMP_TEST_DOMAIN" not in os.environ:
+    os.environ["KP_PROMP_TEST_DOMAIN"] = str(_claim_domain())
+os.environ["ROS_DOMAIN_ID"] = os.environ["KP_PROMP_TEST_DOMAIN"]
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("ROS_STATIC_PEERS", None)
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def ros():
+    """The test's own rclpy node (see ros_testing.RosTestNode)."""
+    from ros_testing import RosTestNode
+    node = RosTestNode()
+    yield node
+    node.close()
+
+
+@pytest.fixture
+def launch(tmp_path):
+    """Start console scripts as processes; all are stopped (SIGINT, then SIGKILL) at the end.
+
+    ``launch("kp_recorder", "--ros-args", "-p", "x:=1")`` returns a NodeProcess.
+    """
+    from ros_testing import NodeProcess
+    started = []
+
+    def start(executable, *args, env=None):
+        process = NodeProcess(executable, list(args), tmp_path / f"{executable}-{len(started)}.log", env)
+        started.append(process)
+        return process
+
+    yield start
+    for process in reversed(started):
+        process.stop()
