@@ -25,7 +25,6 @@ setup(
     description="Learning adaptive movement primitives from key-position demonstrations "
                 "(optimal basis functions, probabilistic adaptive control) for the Franka Panda.",
     license="BSD-3-Clause",
-    tests_require=["pytest"],
     python_requires=">=3.11",
     entry_points={
         "console_scripts": [

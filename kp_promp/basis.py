@@ -26,10 +26,11 @@ as polynomial coefficients: on segment n, with ``tau = t - t_n``,
 ``phi(t) = [1, tau, tau^2, tau^3] C_n`` where ``C_n`` stacks ``wl_n``,
 ``vl_n P_v^-1 P_w``, ``Omega_n[1] / 2`` and ``-Omega_n[0] / 6`` (eq. 17 expanded).
 
-Stops (an extension of the paper, for repeated key positions): a stop segment is a
-dwell at whose two ends the velocity is zero instead of the acceleration being
-continuous (the acceleration may jump there, exactly as at the two ends of any
-rest-to-rest motion). Without stops the basis is exactly the paper's.
+Rest knots (an extension of the paper): at a rest knot the velocity is zero instead of
+the acceleration being continuous, so the trajectory stops there (the acceleration may
+jump, exactly as at the two ends of any rest-to-rest motion). The package rests where
+the gripper acts and around a dwell between two identical key positions. Without rest
+knots the basis is exactly the paper's.
 
 Times outside ``[0, T]`` are rejected with ``ValueError``: after ``T`` a controller
 must hold explicitly rather than extrapolate a cubic.
@@ -45,7 +46,8 @@ from numpy.typing import ArrayLike, NDArray
 from kp_promp.validation import finite_array
 
 __all__ = ["OptimalBasis", "boundary_acceleration_rows", "boundary_acceleration_rows_dh", "energy_matrix",
-           "knot_system", "knot_velocity_map", "rest_knots_of_stops", "segment_M", "vertex_velocity"]
+           "knot_system", "knot_velocity_map", "segment_M", "vertex_time",
+           "vertex_velocity"]
 
 #: Relative tolerance on ``t`` beyond ``[0, T]`` that is still accepted (rounding).
 TIME_TOLERANCE = 1e-9
@@ -74,10 +76,11 @@ def boundary_acceleration_rows(durations: ArrayLike) -> NDArray:
     -------
     rows : ndarray, shape (N-1, 2, 3)
     """
-    h = np.asarray(durations, dtype=float)[:, None]
-    start = np.hstack([6.0 / h**2, -4.0 / h, -2.0 / h])
-    end = np.hstack([-6.0 / h**2, 2.0 / h, 4.0 / h])
-    return np.stack([start, end], axis=1)
+    inv_h = 1.0 / np.asarray(durations, dtype=float)
+    rows = np.empty((inv_h.size, 2, 3))
+    rows[:, 0, 0], rows[:, 0, 1], rows[:, 0, 2] = 6.0 * inv_h**2, -4.0 * inv_h, -2.0 * inv_h
+    rows[:, 1, 0], rows[:, 1, 1], rows[:, 1, 2] = -6.0 * inv_h**2, 2.0 * inv_h, 4.0 * inv_h
+    return rows
 
 
 def boundary_acceleration_rows_dh(durations: ArrayLike) -> NDArray:
@@ -86,38 +89,41 @@ def boundary_acceleration_rows_dh(durations: ArrayLike) -> NDArray:
     ``d/dh [6/h^2, -4/h, -2/h] = [-12/h^3, 4/h^2, 2/h^2]`` and
     ``d/dh [-6/h^2, 2/h, 4/h] = [12/h^3, -2/h^2, -4/h^2]``; shape (N-1, 2, 3).
     """
-    h = np.asarray(durations, dtype=float)[:, None]
-    start = np.hstack([-12.0 / h**3, 4.0 / h**2, 2.0 / h**2])
-    end = np.hstack([12.0 / h**3, -2.0 / h**2, -4.0 / h**2])
-    return np.stack([start, end], axis=1)
+    inv_h = 1.0 / np.asarray(durations, dtype=float)
+    rows = np.empty((inv_h.size, 2, 3))
+    rows[:, 0, 0], rows[:, 0, 1], rows[:, 0, 2] = -12.0 * inv_h**3, 4.0 * inv_h**2, 2.0 * inv_h**2
+    rows[:, 1, 0], rows[:, 1, 1], rows[:, 1, 2] = 12.0 * inv_h**3, -2.0 * inv_h**2, -4.0 * inv_h**2
+    return rows
 
 
-def knot_system(durations: ArrayLike, rest_knots: Iterable[int] = ()) -> tuple[NDArray, NDArray]:
+def knot_system(durations: ArrayLike, rest_knots: Iterable[int] = (),
+                rows: NDArray | None = None) -> tuple[NDArray, NDArray]:
     """``P_v`` and ``P_w`` of eq. 15 for one DoF: the knot velocities solve ``P_v v = P_w w``.
 
     Row 0 and row N-1 set the boundary velocities ``v_1 = ydot_1``, ``v_N = ydot_N``.
     Interior row k states that the acceleration at the end of segment k-1 equals the
-    one at the start of segment k (eq. 14), or ``v_k = 0`` at a rest knot.
+    one at the start of segment k (eq. 14), or ``v_k = 0`` at a rest knot. ``rows``
+    may pass :func:`boundary_acceleration_rows` of the durations when already computed.
 
     Returns
     -------
     P_v : ndarray, shape (N, N)
     P_w : ndarray, shape (N, N+2)
     """
-    h = np.asarray(durations, dtype=float)
-    n_key = h.size + 1
-    rows = boundary_acceleration_rows(h)
+    if rows is None:
+        rows = boundary_acceleration_rows(durations)
+    n_key = rows.shape[0] + 1
     p_v = np.zeros((n_key, n_key))
     p_w = np.zeros((n_key, n_key + 2))
     p_v[0, 0], p_w[0, n_key] = 1.0, 1.0
     p_v[-1, -1], p_w[-1, n_key + 1] = 1.0, 1.0
     k = np.arange(1, n_key - 1)
-    end, start = rows[k - 1, 1], rows[k, 0]  # (N-2, 3) each
+    end, start = rows[:-1, 1], rows[1:, 0]  # at knot k: end of segment k-1, start of segment k
     # end @ [y_k - y_{k-1}, v_{k-1}, v_k] - start @ [y_{k+1} - y_k, v_k, v_{k+1}] = 0
     p_v[k, k - 1], p_v[k, k], p_v[k, k + 1] = end[:, 1], end[:, 2] - start[:, 1], -start[:, 2]
     p_w[k, k - 1], p_w[k, k], p_w[k, k + 1] = end[:, 0], -end[:, 0] - start[:, 0], start[:, 0]
-    rest = np.array(sorted(set(rest_knots)), dtype=int)
-    if rest.size:
+    rest = list(rest_knots)
+    if rest:
         p_v[rest], p_w[rest] = 0.0, 0.0
         p_v[rest, rest] = 1.0
     return p_v, p_w
@@ -128,18 +134,13 @@ def knot_velocity_map(durations: ArrayLike, rest_knots: Iterable[int] = ()) -> N
     return np.linalg.solve(*knot_system(durations, rest_knots))
 
 
-def rest_knots_of_stops(stops: Iterable[int], n_segments: int) -> tuple[int, ...]:
-    """Interior knots at the ends of stop segments (where the velocity is zero)."""
-    return tuple(sorted({k for s in stops for k in (s, s + 1) if 0 < k < n_segments}))
-
-
-def energy_matrix(durations: ArrayLike, stops: Iterable[int] = ()) -> NDArray:
+def energy_matrix(durations: ArrayLike, rest_knots: Iterable[int] = ()) -> NDArray:
     """Gram matrix ``Q`` with ``int_0^T ydd(t)^2 dt = w^T Q w`` for one DoF (eq. 1's cost).
 
     The acceleration is linear on each segment, so the integral is exact:
     ``int_0^h (a0 + (a1 - a0) tau / h)^2 dtau = h (a0^2 + a0 a1 + a1^2) / 3``.
     """
-    basis = OptimalBasis(durations, 1, stops)
+    basis = OptimalBasis(durations, 1, rest_knots)
     a0, a1 = basis.acceleration_rows()
     q = np.zeros((basis.n_weights, basis.n_weights))
     for h, r0, r1 in zip(basis.durations, a0, a1):
@@ -156,10 +157,9 @@ class OptimalBasis:
         Time between consecutive key positions, ``h_n = t_{n+1} - t_n > 0``.
     n_dof : int
         Number of degrees of freedom d (3 for an end-effector position).
-    stops : iterable of int, optional
-        Segments (0..N-2) at whose two ends the trajectory rests (zero velocity), for a
-        dwell between repeated key positions; see the module docstring. Empty by
-        default, which is exactly the paper's basis.
+    rest_knots : iterable of int, optional
+        Interior knots (1..N-2) where the trajectory rests (zero velocity); see the
+        module docstring. Empty by default, which is exactly the paper's basis.
 
     Attributes
     ----------
@@ -172,7 +172,7 @@ class OptimalBasis:
         Per segment the rows ``C_n`` of ``y(t) = [1, tau, tau^2, tau^3] C_n w`` (1 DoF).
     """
 
-    def __init__(self, durations: ArrayLike, n_dof: int, stops: Iterable[int] = ()):
+    def __init__(self, durations: ArrayLike, n_dof: int, rest_knots: Iterable[int] = ()):
         h = finite_array(durations, "durations", ndim=1)
         if h.size < 1:
             raise ValueError("durations: need at least one segment (two key positions)")
@@ -180,13 +180,12 @@ class OptimalBasis:
             raise ValueError(f"durations: every duration must be positive, got {h.tolist()}")
         if isinstance(n_dof, bool) or int(n_dof) != n_dof or n_dof < 1:
             raise ValueError(f"n_dof: must be a positive integer, got {n_dof!r}")
-        stop_list = sorted({int(k) for k in stops})
-        if any(k < 0 or k >= h.size for k in stop_list):
-            raise ValueError(f"stops: must be segment indices 0..{h.size - 1}, got {stop_list}")
+        rest = sorted({int(k) for k in rest_knots})
+        if any(k < 1 or k > h.size - 1 for k in rest):
+            raise ValueError(f"rest_knots: must be interior knots 1..{h.size - 1}, got {rest}")
         self.durations = h
         self.n_dof = int(n_dof)
-        self.stops = tuple(stop_list)
-        self.rest_knots = rest_knots_of_stops(stop_list, h.size)
+        self.rest_knots = tuple(rest)
         self.knots = np.concatenate(([0.0], np.cumsum(h)))
         self.velocity_map = knot_velocity_map(h, self.rest_knots)
         self.coefficients = self._polynomial_coefficients()
@@ -333,20 +332,28 @@ class OptimalBasis:
         return max_v, np.maximum(np.abs(a0), np.abs(a1))
 
 
+def vertex_time(a0: NDArray, a1: NDArray, h: NDArray) -> NDArray:
+    """Time ``tau*`` in ``[0, h]`` where a segment's velocity is stationary, clamped.
+
+    The acceleration falls linearly from ``a0`` to ``a1``, so it vanishes at
+    ``tau* = a0 h / (a0 - a1)``; for a constant acceleration ``tau* = 0``.
+    """
+    da = a0 - a1
+    tau = np.where(da == 0.0, 0.0, a0 * h / np.where(da == 0.0, 1.0, da))
+    return np.clip(tau, 0.0, h)
+
+
 def vertex_velocity(v0: NDArray, a0: NDArray, a1: NDArray, h: NDArray) -> NDArray:
     """Velocity at the stationary point of a segment's quadratic velocity, clamped.
 
-    On ``[0, h]`` the velocity is ``v0 + a0 tau + (a1 - a0) tau^2 / (2 h)``; its vertex
-    is at ``tau* = a0 h / (a0 - a1)``. With ``tau*`` clamped to ``[0, h]`` this is the
-    velocity's extremum inside the segment when there is one and an end velocity
-    otherwise, and it is continuously differentiable in the segment's parameters (at
-    the switch the velocity is stationary).
+    On ``[0, h]`` the velocity is ``v0 + a0 tau + (a1 - a0) tau^2 / (2 h)``; at
+    :func:`vertex_time` this is the velocity's extremum inside the segment when there is
+    one and an end velocity otherwise. It is continuously differentiable in the
+    segment's parameters: where the vertex leaves the segment the velocity is
+    stationary at that end.
     """
-    da = a0 - a1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tau = np.where(np.abs(da) > 0.0, a0 * h / np.where(da == 0.0, 1.0, da), 0.0)
-    tau = np.clip(tau, 0.0, h)
-    return v0 + a0 * tau - da * tau * tau / (2.0 * h)
+    tau = vertex_time(a0, a1, h)
+    return v0 + a0 * tau - (a0 - a1) * tau * tau / (2.0 * h)
 
 
 def _power_rows(tau: NDArray, derivative: int) -> NDArray:

@@ -170,7 +170,8 @@ class PandaModel:
         m = self._pin.crba(self.model, self.data, self._check(q))
         return np.triu(m) + np.triu(m, 1).T
 
-    def forward_dynamics(self, q: ArrayLike, dq: ArrayLike, tau: ArrayLike, gravity_compensated: bool = True) -> NDArray:
+    def forward_dynamics(self, q: ArrayLike, dq: ArrayLike, tau: ArrayLike,
+                         gravity_compensated: bool = True) -> NDArray:
         """Joint accelerations by ABA for torques ``tau`` (gravity compensated by default)."""
         pin = self._pin
         q, dq, tau = self._check(q), self._check(dq, "dq"), self._check(tau, "tau")

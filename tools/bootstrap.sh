@@ -17,7 +17,7 @@ want=$(cat "$lock" setup.py setup.cfg package.xml | sha256sum | cut -d' ' -f1)
 stamp="$venv/.kp_promp-installed"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   "$venv/bin/python" -m pip install -q -r "$lock"
-  "$venv/bin/python" -m pip install -q --no-deps --no-build-isolation -e .
+  "$venv/bin/python" -m pip install -q --no-deps --no-build-isolation --config-settings editable_mode=compat -e .
   echo "$want" > "$stamp"
 fi
 # Offscreen rendering needs an OSMesa library (Debian/Ubuntu: libosmesa6). It is

@@ -1,0 +1,400 @@
+"""The learned skill: timing, weight distributions in several frames, key orientations.
+
+``learn`` runs the learning phase of the paper (section III) on key-position
+demonstrations:
+
+1. the common time-optimal timing of all demonstrations (eq. 3, :mod:`kp_promp.timing`)
+   and with it the basis ``Phi(t)`` (eq. 2);
+2. per demonstration and frame the weights ``w_M`` (key positions expressed in frame M,
+   zero boundary velocities) joined with the context ``s``;
+3. a Gaussian mixture over ``(w_M, s)`` per frame (eq. 4) with responsibilities shared by
+   all frames, so that component c means the same mode of the task in every frame;
+4. per frame, component and key position the key orientation (section IV-B).
+
+At run time (:meth:`KPModel.weight_distribution`) each frame's distribution is
+conditioned on the context (eq. 5), mapped into the base frame with the frames' current
+poses and fused by a product of Gaussians (eq. 6). The model is a self-contained JSON
+document (``msg_schemas/model.schema.json``): the basis is rebuilt from the durations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kp_promp.basis import OptimalBasis
+from kp_promp.demonstration import Demonstration, atomic_write_json, check_consistent, validate_document
+from kp_promp.distribution import Gaussian, Mixture, fit_mixture, gaussian_product, responsibilities_of
+from kp_promp.frames import BASE, frame_affine, to_frame
+from kp_promp.orientation import OrientationGaussian, orientation_product
+from kp_promp.timing import DEFAULT_DWELL, Timing, common_timing
+from kp_promp.transforms import Pose
+from kp_promp.validation import finite_array, positive_limits
+
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "KPModel", "Regularization", "learn"]
+
+MODEL_FORMAT = "kp_promp/model"
+MODEL_VERSION = 1
+N_DOF = 3
+
+
+@dataclass(frozen=True)
+class Regularization:
+    """Prior of the covariances: ``Sigma = S + strength * diag(std^2)`` (see distribution).
+
+    The standard deviations are per dimension kind, in its units: key positions (m),
+    boundary velocities (m/s), context (its own units; the default suits positions in metres)
+    and key orientations (rad).
+    """
+
+    strength: float = 1.0
+    position_std: float = 0.005
+    velocity_std: float = 0.005
+    context_std: float = 0.001
+    orientation_std: float = float(np.deg2rad(2.0))
+
+    def weight_prior_std(self, n_key: int, context_dim: int) -> NDArray:
+        return np.concatenate([np.full(n_key * N_DOF, self.position_std), np.full(2 * N_DOF, self.velocity_std),
+                               np.full(context_dim, self.context_std)])
+
+
+@dataclass(frozen=True)
+class FrameComponent:
+    """One mixture component in one frame: Gaussian over ``(w_M, s)`` and key orientations."""
+
+    weights: Gaussian
+    orientations: tuple[OrientationGaussian, ...]
+
+
+@dataclass(frozen=True)
+class KPModel:
+    """A learned key-position skill (see the module docstring).
+
+    Attributes
+    ----------
+    timing : Timing
+        Common durations ``h`` (N-1,) and stop segments.
+    v_max, a_max : ndarray (3,)
+        Limits the timing was computed for.
+    frames : tuple of str
+        ``"base"`` and the task frames (e.g. ``"drill"``).
+    gripper : tuple of str
+        Per key position, the gripper state to be in when it is reached.
+    mixture_weights : ndarray (C,)
+    components : dict
+        ``components[frame][c]`` is a :class:`FrameComponent`.
+    context_dim : int
+    """
+
+    timing: Timing
+    v_max: NDArray
+    a_max: NDArray
+    frames: tuple[str, ...]
+    gripper: tuple[str, ...]
+    mixture_weights: NDArray
+    components: Mapping[str, tuple[FrameComponent, ...]]
+    context_dim: int = 0
+    regularization: Regularization = field(default_factory=Regularization)
+    sources: tuple[str, ...] = ()
+
+    @property
+    def n_key_positions(self) -> int:
+        return self.timing.durations.size + 1
+
+    @property
+    def n_weights(self) -> int:
+        """Length of the stacked weight vector, (N+2) 3."""
+        return (self.n_key_positions + 2) * N_DOF
+
+    @property
+    def n_components(self) -> int:
+        return self.mixture_weights.size
+
+    @cached_property
+    def basis(self) -> OptimalBasis:
+        """The common optimal basis ``Phi(t)`` (3-D)."""
+        return OptimalBasis(self.timing.durations, N_DOF, self.timing.rest_knots)
+
+    # -- run time ---------------------------------------------------------------------------
+
+    def frame_poses(self, poses: Mapping[str, Pose]) -> dict[str, Pose]:
+        """The pose of every model frame (base is the identity); refuses missing ones."""
+        missing = [f for f in self.frames if f != BASE and f not in poses]
+        if missing:
+            raise ValueError(f"frame poses: the model needs the pose of {missing} "
+                             f"(it was learned in {list(self.frames)})")
+        return {f: Pose.identity() if f == BASE else poses[f] for f in self.frames}
+
+    def _check_context(self, context: ArrayLike | None) -> NDArray:
+        if self.context_dim == 0:
+            if context is not None and np.size(context) != 0:
+                raise ValueError("context: the model was learned without context")
+            return np.zeros(0)
+        if context is None:
+            raise ValueError(f"context: the model needs a context of {self.context_dim} values")
+        return finite_array(context, "context", shape=(self.context_dim,))
+
+    def component_weights(self, context: ArrayLike | None = None) -> NDArray:
+        """Mixture weights given the context (GMR responsibilities), (C,)."""
+        s = self._check_context(context)
+        if self.context_dim == 0:
+            return self.mixture_weights
+        frame = self.frames[0]
+        mixture = Mixture(self.mixture_weights, tuple(c.weights for c in self.components[frame]))
+        return mixture.condition(self._context_index, s).weights
+
+    @property
+    def _context_index(self) -> NDArray:
+        return np.arange(self.n_weights, self.n_weights + self.context_dim)
+
+    def weight_distribution(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
+                            component: int | None = None) -> Gaussian:
+        """``w | s`` in the base frame, fused over the frames (eq. 5, 6).
+
+        ``component`` selects a mixture component; by default the most probable one
+        given the context (a mixture of modes, e.g. two boxes, must not be averaged).
+        """
+        s = self._check_context(context)
+        c = int(np.argmax(self.component_weights(context))) if component is None else component
+        fused = []
+        for name, pose in self.frame_poses(poses).items():
+            local = self.components[name][c].weights
+            if self.context_dim:
+                local = local.condition(self._context_index, s)
+            fused.append(local.affine(*frame_affine(pose, self.n_key_positions)))
+        return gaussian_product(fused)
+
+    def key_orientations(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
+                         component: int | None = None) -> tuple[OrientationGaussian, ...]:
+        """Per key position the fused orientation Gaussian in the base frame (IV-B)."""
+        c = int(np.argmax(self.component_weights(context))) if component is None else component
+        per_frame = [[o.rotated(pose.orientation) for o in self.components[name][c].orientations]
+                     for name, pose in self.frame_poses(poses).items()]
+        return tuple(orientation_product(list(key)) for key in zip(*per_frame))
+
+    def trajectory_distribution(self, t: ArrayLike, poses: Mapping[str, Pose], context: ArrayLike | None = None,
+                                derivative: int = 0, component: int | None = None) -> tuple[NDArray, NDArray]:
+        """Mean (T, 3) and covariance (T, 3, 3) of ``y(t)`` (or a derivative), eq. 5."""
+        weights = self.weight_distribution(poses, context, component)
+        phi = self.basis._kron(np.atleast_1d(t), derivative)  # (T, 3, (N+2) 3)
+        return phi @ weights.mean, phi @ weights.covariance @ np.swapaxes(phi, 1, 2)
+
+    def predict(self, poses: Mapping[str, Pose], context: ArrayLike | None = None) -> dict:
+        """Key poses for given frame poses (and context), in the base frame, as JSON data."""
+        weights = self.weight_distribution(poses, context)
+        orientations = self.key_orientations(poses, context)
+        keys = []
+        for n, orientation in enumerate(orientations):
+            block = slice(N_DOF * n, N_DOF * (n + 1))
+            keys.append({"position": weights.mean[block].tolist(), "orientation": orientation.mean.tolist(),
+                         "position_covariance": weights.covariance[block, block].tolist(),
+                         "gripper": self.gripper[n]})
+        return {"durations": self.timing.durations.tolist(), "component_weights": self.component_weights(
+            context).tolist(), "key_positions": keys}
+
+    # -- documents ---------------------------------------------------------------------------
+
+    def to_document(self) -> dict:
+        return {
+            "format": MODEL_FORMAT, "version": MODEL_VERSION, "frame_id": "panda_link0",
+            "n_key_positions": self.n_key_positions, "n_dof": N_DOF, "context_dim": self.context_dim,
+            "limits": {"v_max": self.v_max.tolist(), "a_max": self.a_max.tolist()},
+            "timing": {"durations": self.timing.durations.tolist(), "rest_knots": list(self.timing.rest_knots),
+                       "stops": list(self.timing.stops)},
+            "gripper": list(self.gripper), "frames": list(self.frames),
+            "regularization": asdict(self.regularization),
+            "components": [
+                {"weight": float(self.mixture_weights[c]),
+                 "frames": {name: {"mean": self.components[name][c].weights.mean.tolist(),
+                                   "covariance": self.components[name][c].weights.covariance.tolist(),
+                                   "orientations": [{"mean": o.mean.tolist(), "covariance": o.covariance.tolist()}
+                                                    for o in self.components[name][c].orientations]}
+                            for name in self.frames}}
+                for c in range(self.n_components)],
+            "demonstrations": list(self.sources),
+        }
+
+    @classmethod
+    def from_document(cls, document: object, source: str = "<model>") -> KPModel:
+        """Validate (schema, version, dimensions, positive definiteness) and build."""
+        if isinstance(document, dict) and document.get("format") == MODEL_FORMAT \
+                and document.get("version") != MODEL_VERSION:
+            raise ValueError(f"{source}: unsupported model version {document.get('version')!r} "
+                             f"(this kp_promp reads version {MODEL_VERSION})")
+        validate_document(document, "model", source)
+        try:
+            return cls._build(document)
+        except (ValueError, np.linalg.LinAlgError) as error:
+            raise ValueError(f"{source}: {error}") from None
+
+    @classmethod
+    def _build(cls, doc: dict) -> KPModel:
+        n_key, context_dim = doc["n_key_positions"], doc["context_dim"]
+        durations = finite_array(doc["timing"]["durations"], "timing.durations", shape=(n_key - 1,))
+        if np.any(durations <= 0):
+            raise ValueError("timing.durations: every duration must be positive")
+        dim = (n_key + 2) * N_DOF + context_dim
+        frames = tuple(doc["frames"])
+        if BASE not in frames or len(set(frames)) != len(frames):
+            raise ValueError(f"frames: must list {BASE!r} once and each frame once, got {list(frames)}")
+        if len(doc["gripper"]) != n_key:
+            raise ValueError(f"gripper: expected {n_key} states, got {len(doc['gripper'])}")
+        components: dict[str, list[FrameComponent]] = {f: [] for f in frames}
+        for c, component in enumerate(doc["components"]):
+            if set(component["frames"]) != set(frames):
+                raise ValueError(f"components[{c}].frames: expected {sorted(frames)}, "
+                                 f"got {sorted(component['frames'])}")
+            for name in frames:
+                where = f"components[{c}].frames.{name}"
+                entry = component["frames"][name]
+                mean = finite_array(entry["mean"], f"{where}.mean", shape=(dim,))
+                covariance = _positive_definite(entry["covariance"], f"{where}.covariance", dim)
+                if len(entry["orientations"]) != n_key:
+                    raise ValueError(f"{where}.orientations: expected {n_key}, got {len(entry['orientations'])}")
+                orientations = tuple(
+                    OrientationGaussian(Pose.create(np.zeros(3), o["mean"], f"{where}.orientations[{k}]").orientation,
+                                        _positive_definite(o["covariance"], f"{where}.orientations[{k}].covariance", 3))
+                    for k, o in enumerate(entry["orientations"]))
+                components[name].append(FrameComponent(Gaussian(mean, covariance), orientations))
+        weights = finite_array([c["weight"] for c in doc["components"]], "components.weight")
+        if np.any(weights < 0) or abs(weights.sum() - 1.0) > 1e-9:
+            raise ValueError(f"components: weights must be non-negative and sum to 1, got {weights.tolist()}")
+        rest = tuple(doc["timing"]["rest_knots"])
+        if any(not 0 < k < n_key - 1 for k in rest) or not set(doc["timing"]["stops"]) <= set(range(n_key - 1)):
+            raise ValueError("timing: rest_knots must be interior key positions and stops segments")
+        return cls(Timing(durations, rest, tuple(doc["timing"]["stops"])),
+                   positive_limits(doc["limits"]["v_max"], "limits.v_max", N_DOF),
+                   positive_limits(doc["limits"]["a_max"], "limits.a_max", N_DOF),
+                   frames, tuple(doc["gripper"]), weights, {f: tuple(v) for f, v in components.items()},
+                   context_dim, Regularization(**doc["regularization"]), tuple(doc.get("demonstrations", ())))
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_document(), allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "<model>") -> KPModel:
+        try:
+            document = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{source}: not valid JSON ({error.msg} at line {error.lineno}, "
+                             f"column {error.colno})") from None
+        return cls.from_document(document, source)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return atomic_write_json(path, self.to_document())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> KPModel:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as error:
+            raise ValueError(f"{path}: cannot read ({error.strerror})") from None
+        return cls.from_json(text, str(path))
+
+
+def _positive_definite(value: object, name: str, dim: int) -> NDArray:
+    matrix = finite_array(value, name, shape=(dim, dim))
+    if not np.allclose(matrix, matrix.T, rtol=1e-12, atol=1e-15):
+        raise ValueError(f"{name}: not symmetric")
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        raise ValueError(f"{name}: not positive definite") from None
+    return matrix
+
+
+def _default_frames(demonstrations: Sequence[Demonstration]) -> tuple[str, ...]:
+    common = set.intersection(*(set(d.frames) for d in demonstrations))
+    return (BASE, *sorted(common - {BASE}))
+
+
+def _check_frames(demonstrations: Sequence[Demonstration], frames: Sequence[str]) -> tuple[str, ...]:
+    chosen = tuple(dict.fromkeys([BASE, *frames]))
+    for demo in demonstrations:
+        missing = [f for f in chosen if f != BASE and f not in demo.frames]
+        if missing:
+            raise ValueError(f"{demo.source}: frame(s) {missing} missing (it has {sorted(demo.frames)})")
+    return chosen
+
+
+def _clustering_features(frame_weights: Mapping[str, NDArray], n_key: int) -> NDArray:
+    """Weights (K, (N+2) 3) with each key position in the frame where it varies least.
+
+    One set of responsibilities serves all frames, so that component c is the same mode
+    of the task everywhere. A mode shows in the frame a key position belongs to (a box
+    in the base, a grasp side on the object), while in the other frames the key position
+    moves with the objects and hides it; so each key position is taken from its least
+    varying frame. The boundary velocities come from the base frame.
+    """
+    columns = []
+    for n in range(n_key):
+        block = slice(N_DOF * n, N_DOF * (n + 1))
+        frame = min(frame_weights, key=lambda f: float(np.sum(np.var(frame_weights[f][:, block], axis=0))))
+        columns.append(frame_weights[frame][:, block])
+    return np.hstack([*columns, frame_weights[BASE][:, N_DOF * n_key:]])
+
+
+def learn(demonstrations: Sequence[Demonstration], v_max: ArrayLike, a_max: ArrayLike, *,
+          frames: Sequence[str] | None = None, components: int = 1,
+          regularization: Regularization = Regularization(), timing_method: str = "stretch",
+          rest_at_gripper_actions: bool = True, dwell: float = DEFAULT_DWELL, seed: int = 0) -> KPModel:
+    """Learn a :class:`KPModel` from key-position demonstrations (section III).
+
+    Parameters
+    ----------
+    demonstrations : sequence of Demonstration
+        At least one; all with the same number of key positions and gripper sequence.
+    v_max, a_max : float or array_like (3,)
+        End-effector velocity and acceleration limits for the timing.
+    frames : sequence of str, optional
+        Task frames to learn in besides the base; by default every frame that all the
+        demonstrations carry.
+    components : int
+        Number of mixture components (eq. 4).
+    regularization : Regularization
+        Covariance prior (see :mod:`kp_promp.distribution`).
+    rest_at_gripper_actions : bool
+        Make the arm rest (zero velocity) at every interior key position where the
+        gripper changes state, so that it grasps and releases standing still instead of
+        passing through (an extension of the paper; see :mod:`kp_promp.basis`).
+    """
+    check_consistent(demonstrations)
+    if isinstance(components, bool) or int(components) != components or components < 1:
+        raise ValueError(f"components: must be a positive integer, got {components!r}")
+    chosen = _check_frames(demonstrations, _default_frames(demonstrations) if frames is None else frames)
+    key_positions = [d.key_positions for d in demonstrations]
+    n_key = len(demonstrations[0].key_poses)
+    gripper = demonstrations[0].gripper
+    actions = [k for k in range(1, n_key - 1) if gripper[k] != gripper[k - 1]] if rest_at_gripper_actions else []
+    timing = common_timing(key_positions, v_max, a_max, method=timing_method, rest_knots=actions, dwell=dwell)
+    context = np.array([d.context for d in demonstrations])  # (K, m)
+    base_weights = np.array([np.concatenate([y.ravel(), np.zeros(2 * N_DOF)]) for y in key_positions])
+    frame_weights = {name: base_weights if name == BASE else np.array(
+        [to_frame(w, d.frames[name], n_key) for w, d in zip(base_weights, demonstrations)]) for name in chosen}
+    prior = regularization.weight_prior_std(n_key, context.shape[1])
+    weight_prior, context_prior = prior[:base_weights.shape[1]], prior[base_weights.shape[1]:]
+    responsibilities = responsibilities_of(np.hstack([_clustering_features(frame_weights, n_key), context]),
+                                           int(components), np.concatenate([weight_prior, context_prior]),
+                                           regularization.strength, seed)
+    model_components = {}
+    for name in chosen:
+        mixture = fit_mixture(np.hstack([frame_weights[name], context]), responsibilities, prior,
+                              regularization.strength)
+        to_local = Pose.identity() if name == BASE else None
+        quaternions = np.array([[(to_local or d.frames[name].inverse()).compose(k.pose).orientation
+                                 for k in d.key_poses] for d in demonstrations])  # (K, N, 4)
+        model_components[name] = tuple(
+            FrameComponent(gaussian, tuple(OrientationGaussian.fit(quaternions[:, n], regularization.orientation_std,
+                                                                   regularization.strength, responsibilities[:, c])
+                                           for n in range(n_key)))
+            for c, gaussian in enumerate(mixture.components))
+    return KPModel(timing, positive_limits(v_max, "v_max", N_DOF), positive_limits(a_max, "a_max", N_DOF),
+                   chosen, demonstrations[0].gripper, mixture.weights, model_components, context.shape[1],
+                   regularization, tuple(d.source for d in demonstrations))

@@ -1,0 +1,248 @@
+"""mcap_recorder: record topics to an MCAP bag that rosbag2, Foxglove and mcap tools read.
+
+Usage::
+
+    mcap_recorder [-o OUTPUT] [TOPIC ...] [--exclude REGEX] [--compression zstd|lz4|none]
+                  [--chunk-size BYTES] [--ros-args -p name:=value ...]
+
+Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win):
+
+- ``output`` (string, ``""``): ``*.mcap`` for one file; otherwise a directory in which a rosbag2
+  bag directory ``rosbag2_YYYY_MM_DD-HH_MM_SS`` (``<name>_0.mcap`` + ``metadata.yaml``) is created.
+  Empty: the current directory.
+- ``topics`` (string array, empty): topics to record; empty records every topic discovered.
+- ``exclude_regex`` (string, ``""``): topics matching it (``re.search``) are not recorded.
+- ``compression`` (``zstd``): chunk compression, ``zstd``, ``lz4`` or ``none`` (rosbag2's default).
+- ``chunk_size`` (int, 786432): uncompressed chunk size in bytes.
+- ``queue_depth`` (int, 1000): history depth of each subscription.
+- ``discovery_period`` (double, 0.5 s): how often the graph is searched for new topics.
+- ``flush_period`` (double, 5.0 s): a chunk is closed at least this often, so a crash loses at most
+  that much; 0 closes chunks only when full (as rosbag2).
+- ``use_sim_time``: log times are then the /clock time, and recording starts at the first /clock
+  (as ``ros2 bag record --use-sim-time``).
+
+QoS, on purpose: each topic is subscribed once its publishers are discovered, with the request that
+matches all of their offers (rosbag2's adaptation): reliable only if every publisher is reliable,
+transient local only if every publisher is (so latched topics deliver their last messages), keep
+last ``queue_depth``. The deep queue absorbs pauses of this process (a chunk being compressed and
+written, which happens in the subscription callback) so that 1 kHz topics lose nothing. A
+publisher appearing later with a weaker offer is warned about (its messages cannot be received).
+
+The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
+time is the middleware's receive timestamp and publish time the publisher's source timestamp
+(rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
+summary and index, report the messages per topic and exit 0; after SIGKILL every chunk but the one
+being filled is readable (see :mod:`kp_promp.ros.bag`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from collections import Counter
+from datetime import datetime
+from functools import partial
+from pathlib import Path
+from typing import Sequence
+
+import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import SingleThreadedExecutor, TimeoutException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from kp_promp.ros.bag import (BagWriter, DEFAULT_CHUNK_SIZE, adapt_request_to_offers, cli_parameter_overrides,
+                              message_class, stop_on_signals, string_list_parameter)
+
+DRAIN_SECONDS = 0.5  # after a stop signal, messages already received are written for at most this long
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mcap_recorder", description="Record ROS 2 topics to MCAP.")
+    parser.add_argument("topics", nargs="*", help="topics to record (default: all)")
+    parser.add_argument("-o", "--output", help="output .mcap file or directory")
+    parser.add_argument("--exclude", dest="exclude_regex", help="regular expression of topics not to record")
+    parser.add_argument("--compression", choices=["zstd", "lz4", "none"])
+    parser.add_argument("--chunk-size", dest="chunk_size", type=int, help="chunk size in bytes")
+    return parser
+
+
+def bag_path(output: str, now: datetime) -> Path:
+    """Where to record: ``output`` if it names a .mcap file, else a timestamped bag directory in it."""
+    if output.endswith(".mcap"):
+        return Path(output)
+    return Path(output or ".") / now.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+def _is_hidden(topic: str) -> bool:
+    return any(part.startswith("_") for part in topic.split("/"))
+
+
+def _common_type_hash(infos: Sequence[TopicEndpointInfo]) -> str:
+    """The publishers' type hash if they agree (rosbag2 stores none otherwise)."""
+    hashes = {str(info.topic_type_hash) for info in infos}
+    return hashes.pop() if len(hashes) == 1 else ""
+
+
+class McapRecorder(Node):
+    """Subscribes to the selected topics as they appear and writes their messages to a bag."""
+
+    def __init__(self, overrides: Sequence[Parameter] = ()):
+        super().__init__("mcap_recorder", parameter_overrides=list(overrides))
+        self.declare_parameter("output", "")
+        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY)  # unset: all
+        self.declare_parameter("exclude_regex", "")
+        self.declare_parameter("compression", "zstd")
+        self.declare_parameter("chunk_size", DEFAULT_CHUNK_SIZE)
+        self.declare_parameter("queue_depth", 1000)
+        self.declare_parameter("discovery_period", 0.5)
+        self.declare_parameter("flush_period", 5.0)
+        self._topics = {self.resolve_topic_name(t, only_expand=True) for t in string_list_parameter(self, "topics")}
+        self._exclude = re.compile(self.get_parameter("exclude_regex").value or "(?!)")
+        self._depth = self.get_parameter("queue_depth").value
+        self._use_sim_time = self.get_parameter("use_sim_time").value
+        self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
+                                 compression=self.get_parameter("compression").value,
+                                 chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
+        self._recorded: dict[str, object] = {}
+        self._ignored: set[str] = set()  # topics warned about once and not recorded
+        self._lost: Counter = Counter()
+        self._started = time.monotonic()
+        self.get_logger().info(f"Recording to {self._writer.path} "
+                               f"({'all topics' if not self._topics else ', '.join(sorted(self._topics))})")
+        self._timers = [self.create_timer(self.get_parameter("discovery_period").value, self._discover)]
+        flush_period = self.get_parameter("flush_period").value
+        if flush_period > 0:
+            self._timers.append(self.create_timer(flush_period, self._writer.flush))
+        self._discover()
+
+    # discovery -------------------------------------------------------------------------------
+
+    def _wanted(self, topic: str) -> bool:
+        if self._exclude.search(topic):
+            return False
+        return topic in self._topics if self._topics else not _is_hidden(topic)
+
+    def _discover(self) -> None:
+        """Subscribe to every wanted topic that has publishers and is not recorded yet."""
+        if self._use_sim_time and self.get_clock().now().nanoseconds == 0:
+            self.get_logger().info("use_sim_time is set: waiting for /clock before recording",
+                                   throttle_duration_sec=5.0)
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded:
+                self._warn_weaker_offers(topic)
+            elif topic not in self._ignored and self._wanted(topic):
+                self._try_subscribe(topic, types)
+
+    def _ignore(self, topic: str, reason: str) -> None:
+        self._ignored.add(topic)
+        self.get_logger().warning(f"Not recording {topic}: {reason}")
+
+    def _try_subscribe(self, topic: str, types: list[str]) -> None:
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
+            return  # only subscribers so far: the type and the offers come with a publisher
+        if len(types) != 1:
+            return self._ignore(topic, f"it has several types {types}")
+        try:
+            msg_type = message_class(types[0])
+        except TypeError as error:
+            return self._ignore(topic, str(error))
+        offers = [info.qos_profile for info in infos]
+        self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
+        qos = adapt_request_to_offers(offers, self._depth)
+        self._recorded[topic] = self.create_subscription(
+            msg_type, topic, partial(self._on_message, topic), qos, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=partial(self._on_lost, topic)))
+        self.get_logger().info(f"Subscribed to {topic} ({types[0]}, {qos.reliability.name.lower()}, "
+                               f"{qos.durability.name.lower()})")
+
+    def _warn_weaker_offers(self, topic: str) -> None:
+        """Warn once if a publisher appeared whose offer our subscription cannot match."""
+        if topic in self._ignored:
+            return
+        requested = self._recorded[topic].qos_profile
+        for info in self.get_publishers_info_by_topic(topic):
+            offer = info.qos_profile
+            if (requested.reliability == ReliabilityPolicy.RELIABLE
+                    and offer.reliability == ReliabilityPolicy.BEST_EFFORT) or (
+                    requested.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                    and offer.durability == DurabilityPolicy.VOLATILE):
+                self._ignored.add(topic)
+                self.get_logger().warning(
+                    f"A new publisher of {topic} ({info.node_namespace.rstrip('/')}/{info.node_name}) offers "
+                    f"{offer.reliability.name.lower()}/{offer.durability.name.lower()}, incompatible with the "
+                    f"recording subscription: its messages will not be recorded")
+                return
+
+    # messages --------------------------------------------------------------------------------
+
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        received = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
+        self._writer.write(topic, data, received, info["source_timestamp"])
+
+    def _on_lost(self, topic: str, event) -> None:
+        self._lost[topic] += event.total_count_change
+        self.get_logger().warning(f"{event.total_count_change} messages of {topic} lost in transport")
+
+    # shutdown --------------------------------------------------------------------------------
+
+    def drain(self, executor: SingleThreadedExecutor) -> None:
+        """Run the callbacks of messages already received, for at most DRAIN_SECONDS."""
+        for timer in self._timers:
+            self.destroy_timer(timer)
+        deadline = time.monotonic() + DRAIN_SECONDS
+        while time.monotonic() < deadline:
+            try:
+                handler, *_ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+            except TimeoutException:
+                return
+            handler()
+
+    def close(self) -> None:
+        """Close the bag (summary, index, metadata) and report what was recorded."""
+        self._writer.close()
+        counts = self._writer.message_counts
+        types = self._writer.topics
+        lines = [f"  {topic}  {types[topic]}  {count}" + (f"  ({self._lost[topic]} lost in transport)"
+                                                          if self._lost[topic] else "")
+                 for topic, count in sorted(counts.items())]
+        self.get_logger().info(
+            f"Recorded {sum(counts.values())} messages on {len(counts)} topics in "
+            f"{time.monotonic() - self._started:.1f} s to {self._writer.path}" + "".join("\n" + ln for ln in lines))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the recorder until SIGINT or SIGTERM; 0 on a clean stop, 1 if recording failed."""
+    argv = list(sys.argv if argv is None else argv)
+    overrides = cli_parameter_overrides(_parser(), argv)
+    stop = stop_on_signals()
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    recorder = None
+    try:
+        recorder = McapRecorder(overrides)
+        executor = SingleThreadedExecutor()
+        executor.add_node(recorder)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        recorder.drain(executor)
+        return 0
+    except (OSError, ValueError, re.error) as error:
+        (recorder.get_logger() if recorder else rclpy.logging.get_logger("mcap_recorder")).error(
+            f"Recording failed: {error}")
+        return 1
+    finally:
+        if recorder is not None:
+            recorder.close()
+            recorder.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

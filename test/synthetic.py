@@ -1,0 +1,55 @@
+"""Synthetic key-position demonstrations with known structure, for the core's tests.
+
+A pick-and-place that is rigid in the drill frame for the pick (pre-grasp, grasp) and
+rigid in the base frame for the place (above box, release), from a start pose that
+varies a little. Optional noise on every key position.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from kp_promp.demonstration import Demonstration, KeyPose
+from kp_promp.transforms import Pose
+
+TOP_DOWN = Rotation.from_quat([1.0, 0.0, 0.0, 0.0])
+GRASP_IN_DRILL = np.array([0.02, 0.0, 0.185])
+PREGRASP_IN_DRILL = GRASP_IN_DRILL + [0.0, 0.0, 0.12]
+START = np.array([0.31, 0.0, 0.49])
+ABOVE_BOX = np.array([0.28, 0.45, 0.40])
+RELEASE = np.array([0.28, 0.45, 0.25])
+GRIPPER = ("open", "open", "closed", "closed", "open")
+
+
+def drill_pose(x: float, y: float, yaw: float) -> Pose:
+    return Pose(np.array([x, y, 0.0]), Rotation.from_euler("z", yaw).as_quat())
+
+
+def random_drill_poses(rng: np.random.Generator, n: int) -> list[Pose]:
+    return [drill_pose(rng.uniform(0.36, 0.64), rng.uniform(-0.48, -0.20), rng.uniform(-0.9, 1.0)) for _ in range(n)]
+
+
+def pick_and_place(drill: Pose, rng: np.random.Generator | None = None, noise: float = 0.0,
+                   orientation_noise: float = 0.0, source: str = "<synthetic>") -> Demonstration:
+    """Five key poses: start, pre-grasp and grasp (drill frame), above box and release (base)."""
+    yaw = Rotation.from_quat(drill.orientation)
+    grasp_orientation = (yaw * TOP_DOWN).as_quat()
+    poses = [(START, TOP_DOWN.as_quat()), (drill.apply(PREGRASP_IN_DRILL), grasp_orientation),
+             (drill.apply(GRASP_IN_DRILL), grasp_orientation), (ABOVE_BOX, TOP_DOWN.as_quat()),
+             (RELEASE, TOP_DOWN.as_quat())]
+    keys = []
+    for (position, orientation), gripper in zip(poses, GRIPPER):
+        if rng is not None and noise:
+            position = position + rng.normal(scale=noise, size=3)
+        if rng is not None and orientation_noise:
+            orientation = (Rotation.from_rotvec(rng.normal(scale=orientation_noise, size=3))
+                           * Rotation.from_quat(orientation)).as_quat()
+        keys.append(KeyPose(Pose(np.asarray(position, float), np.asarray(orientation, float)), gripper))
+    return Demonstration(tuple(keys), {"drill": drill}, source=source)
+
+
+def demo_set(seed: int, n: int = 8, noise: float = 0.002, orientation_noise: float = 0.01) -> list[Demonstration]:
+    rng = np.random.default_rng(seed)
+    return [pick_and_place(p, rng, noise, orientation_noise, source=f"demo{k}.json")
+            for k, p in enumerate(random_drill_poses(rng, n))]
