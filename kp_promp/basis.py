@@ -38,6 +38,7 @@ must hold explicitly rather than extrapolate a cubic.
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from typing import Iterable
 
 import numpy as np
@@ -187,6 +188,7 @@ class OptimalBasis:
         self.n_dof = int(n_dof)
         self.rest_knots = tuple(rest)
         self.knots = np.concatenate(([0.0], np.cumsum(h)))
+        self._knot_list = self.knots.tolist()
         self.velocity_map = knot_velocity_map(h, self.rest_knots)
         self.coefficients = self._polynomial_coefficients()
 
@@ -262,9 +264,30 @@ class OptimalBasis:
         powers = _power_rows(tau, derivative)  # (T, 4)
         return np.einsum("tk,tkw->tw", powers, self.coefficients[index])
 
+    def rows_at(self, t: float) -> NDArray:
+        """Position, velocity and acceleration rows at one time ``t``, shape (3, N+2).
+
+        The fast path of control loops: one segment lookup for all three derivatives.
+        """
+        tol = TIME_TOLERANCE * max(self.duration, 1.0)
+        if not -tol <= t <= self.duration + tol:  # also refuses NaN
+            raise ValueError(f"t: must lie in [0, T] = [0, {self.duration:.6g}], got {t!r}")
+        n = min(max(bisect_right(self._knot_list, t) - 1, 0), self.durations.size - 1)
+        tau = min(max(t, 0.0), self.duration) - self._knot_list[n]
+        powers = np.array([[1.0, tau, tau * tau, tau**3], [0.0, 1.0, 2.0 * tau, 3.0 * tau * tau],
+                           [0.0, 0.0, 2.0, 6.0 * tau]])
+        return powers @ self.coefficients[n]
+
+    def expand(self, rows: NDArray) -> NDArray:
+        """Per-DoF rows (..., N+2) to ``rows kron I_d``, shape (..., d, (N+2) d)."""
+        d = self.n_dof
+        out = np.zeros(rows.shape[:-1] + (d, rows.shape[-1] * d))
+        for i in range(d):
+            out[..., i, i::d] = rows
+        return out
+
     def _kron(self, t: ArrayLike, derivative: int) -> NDArray:
-        rows = self.rows(t, derivative)
-        full = np.kron(rows[:, None, :], np.eye(self.n_dof)[None])  # (T, d, (N+2) d)
+        full = self.expand(self.rows(t, derivative))  # (T, d, (N+2) d)
         return full[0] if np.ndim(t) == 0 else full
 
     def phi(self, t: ArrayLike) -> NDArray:

@@ -29,7 +29,7 @@ from scipy.linalg import cho_factor, cho_solve
 
 from kp_promp.validation import finite_array
 
-__all__ = ["Gaussian", "Mixture", "fit_mixture", "gaussian_product", "responsibilities_of"]
+__all__ = ["Gaussian", "Information", "Mixture", "fit_mixture", "gaussian_product", "responsibilities_of"]
 
 
 def _symmetric(matrix: NDArray) -> NDArray:
@@ -76,6 +76,29 @@ class Gaussian:
         return float(-0.5 * (diff @ cho_solve(factor, diff) + log_det + self.dim * np.log(2.0 * np.pi)))
 
 
+@dataclass(frozen=True)
+class Information:
+    """Canonical form of a Gaussian: precision ``Lambda = Sigma^-1``, vector ``eta = Lambda mu``.
+
+    Products of Gaussians are sums in this form (eq. 6).
+    """
+
+    precision: NDArray
+    vector: NDArray
+
+    @classmethod
+    def of(cls, gaussian: Gaussian) -> Information:
+        factor = cho_factor(gaussian.covariance)
+        return cls(_symmetric(cho_solve(factor, np.eye(gaussian.dim))), cho_solve(factor, gaussian.mean))
+
+    def __add__(self, other: Information) -> Information:
+        return Information(self.precision + other.precision, self.vector + other.vector)
+
+    def gaussian(self) -> Gaussian:
+        factor = cho_factor(_symmetric(self.precision))
+        return Gaussian(cho_solve(factor, self.vector), _symmetric(cho_solve(factor, np.eye(self.vector.size))))
+
+
 def gaussian_product(gaussians: Sequence[Gaussian]) -> Gaussian:
     """Normalised product of Gaussians over the same variable (eq. 6).
 
@@ -87,14 +110,7 @@ def gaussian_product(gaussians: Sequence[Gaussian]) -> Gaussian:
         raise ValueError("gaussian_product: need at least one Gaussian")
     if len(gaussians) == 1:
         return gaussians[0]
-    precision = np.zeros_like(gaussians[0].covariance)
-    information = np.zeros_like(gaussians[0].mean)
-    for g in gaussians:
-        factor = cho_factor(g.covariance)
-        precision += cho_solve(factor, np.eye(g.dim))
-        information += cho_solve(factor, g.mean)
-    factor = cho_factor(_symmetric(precision))
-    return Gaussian(cho_solve(factor, information), _symmetric(cho_solve(factor, np.eye(precision.shape[0]))))
+    return sum((Information.of(g) for g in gaussians[1:]), Information.of(gaussians[0])).gaussian()
 
 
 @dataclass(frozen=True)

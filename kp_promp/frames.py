@@ -15,9 +15,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from kp_promp.distribution import Information
 from kp_promp.transforms import Pose
 
-__all__ = ["BASE", "frame_affine", "to_frame"]
+__all__ = ["BASE", "frame_affine", "information_to_base", "to_frame"]
 
 #: Name of the robot's base frame, in which every pose is given.
 BASE = "base"
@@ -37,3 +38,19 @@ def to_frame(weights: NDArray, pose: Pose, n_key: int) -> NDArray:
     """Weights (..., (N+2) 3) from the base frame into the frame with ``pose``."""
     rotation, offset = frame_affine(pose, n_key)
     return (np.asarray(weights) - offset) @ rotation
+
+
+def information_to_base(local: Information, pose: Pose, n_key: int) -> Information:
+    """A frame's weight Gaussian, in canonical form, expressed in the base frame (eq. 6).
+
+    With ``w_base = Rbar w_M + tbar`` and ``Rbar`` orthogonal: ``Lambda' = Rbar Lambda
+    Rbar^T`` and ``eta' = Rbar eta + Lambda' tbar``. ``Rbar = I kron R`` is applied block
+    by block instead of as a dense matrix (this runs whenever the object moves).
+    """
+    r = pose.rotation
+    blocks = n_key + 2
+    precision = np.einsum("ab,ibjc,dc->iajd", r, local.precision.reshape(blocks, 3, blocks, 3), r,
+                          optimize=False).reshape(local.precision.shape)
+    offset = np.concatenate([np.tile(pose.position, n_key), np.zeros(6)])
+    vector = (local.vector.reshape(blocks, 3) @ r.T).ravel() + precision @ offset
+    return Information(precision, vector)

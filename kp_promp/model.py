@@ -31,9 +31,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.basis import OptimalBasis
 from kp_promp.demonstration import Demonstration, atomic_write_json, check_consistent, validate_document
-from kp_promp.distribution import Gaussian, Mixture, fit_mixture, gaussian_product, responsibilities_of
-from kp_promp.frames import BASE, frame_affine, to_frame
-from kp_promp.orientation import OrientationGaussian, orientation_product
+from kp_promp import quaternion as quat
+from kp_promp.distribution import Gaussian, Information, Mixture, fit_mixture, responsibilities_of
+from kp_promp.frames import BASE, frame_affine, information_to_base, to_frame
+from kp_promp.orientation import OrientationGaussian, fuse_orientations
 from kp_promp.timing import DEFAULT_DWELL, Timing, common_timing
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array, positive_limits
@@ -161,29 +162,68 @@ class KPModel:
         ``component`` selects a mixture component; by default the most probable one
         given the context (a mixture of modes, e.g. two boxes, must not be averaged).
         """
-        s = self._check_context(context)
-        c = int(np.argmax(self.component_weights(context))) if component is None else component
-        fused = []
-        for name, pose in self.frame_poses(poses).items():
-            local = self.components[name][c].weights
-            if self.context_dim:
-                local = local.condition(self._context_index, s)
-            fused.append(local.affine(*frame_affine(pose, self.n_key_positions)))
-        return gaussian_product(fused)
+        c = self._component(context, component)
+        poses = self.frame_poses(poses)
+        if len(poses) == 1:  # nothing to fuse (and no inverse needed: the covariance may be singular)
+            name, pose = next(iter(poses.items()))
+            return self._local(name, c, context).affine(*frame_affine(pose, self.n_key_positions))
+        fused = [information_to_base(self._local_information(name, c, context), pose, self.n_key_positions)
+                 for name, pose in poses.items()]
+        return sum(fused[1:], fused[0]).gaussian()
+
+    def _component(self, context: ArrayLike | None, component: int | None) -> int:
+        if component is None:
+            return int(np.argmax(self.component_weights(context)))
+        if not 0 <= component < self.n_components:
+            raise ValueError(f"component: must be in 0..{self.n_components - 1}, got {component!r}")
+        return component
+
+    def _local(self, frame: str, component: int, context: ArrayLike | None) -> Gaussian:
+        """Frame ``frame``'s ``w_M | s``."""
+        local = self.components[frame][component].weights
+        return local.condition(self._context_index, self._check_context(context)) if self.context_dim else local
+
+    def _local_information(self, frame: str, component: int, context: ArrayLike | None) -> Information:
+        """:meth:`_local` in canonical form, cached (the context rarely changes during a run)."""
+        key = (frame, component, self._check_context(context).tobytes())
+        cache = self.__dict__.setdefault("_information_cache", {})
+        if key not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            cache[key] = Information.of(self._local(frame, component, context))
+        return cache[key]
+
+    def _local_orientations(self, frame: str, component: int) -> tuple[NDArray, NDArray]:
+        """Key orientation means (N, 4) and covariances (N, 3, 3) of a frame, as arrays."""
+        cache = self.__dict__.setdefault("_orientation_cache", {})
+        if (frame, component) not in cache:
+            local = self.components[frame][component].orientations
+            cache[frame, component] = (np.array([o.mean for o in local]), np.array([o.covariance for o in local]))
+        return cache[frame, component]
 
     def key_orientations(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
-                         component: int | None = None) -> tuple[OrientationGaussian, ...]:
-        """Per key position the fused orientation Gaussian in the base frame (IV-B)."""
-        c = int(np.argmax(self.component_weights(context))) if component is None else component
-        per_frame = [[o.rotated(pose.orientation) for o in self.components[name][c].orientations]
-                     for name, pose in self.frame_poses(poses).items()]
-        return tuple(orientation_product(list(key)) for key in zip(*per_frame))
+                         component: int | None = None,
+                         initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]:
+        """Per key position the fused orientation Gaussian in the base frame (IV-B).
+
+        ``initial`` (a previous result) warm-starts the fusion on SO(3).
+        """
+        c = self._component(context, component)
+        means, covariances = [], []
+        for name, pose in self.frame_poses(poses).items():
+            local_means, local_covariances = self._local_orientations(name, c)
+            r = pose.rotation
+            means.append(quat.multiply(pose.orientation, local_means))
+            covariances.append(r @ local_covariances @ r.T)
+        fused = fuse_orientations(np.stack(means, axis=1), np.stack(covariances, axis=1),
+                                  initial=np.array([o.mean for o in initial]) if initial else None)
+        return tuple(OrientationGaussian(m, s) for m, s in zip(*fused))
 
     def trajectory_distribution(self, t: ArrayLike, poses: Mapping[str, Pose], context: ArrayLike | None = None,
                                 derivative: int = 0, component: int | None = None) -> tuple[NDArray, NDArray]:
         """Mean (T, 3) and covariance (T, 3, 3) of ``y(t)`` (or a derivative), eq. 5."""
         weights = self.weight_distribution(poses, context, component)
-        phi = self.basis._kron(np.atleast_1d(t), derivative)  # (T, 3, (N+2) 3)
+        phi = self.basis.expand(self.basis.rows(np.atleast_1d(t), derivative))  # (T, 3, (N+2) 3)
         return phi @ weights.mean, phi @ weights.covariance @ np.swapaxes(phi, 1, 2)
 
     def predict(self, poses: Mapping[str, Pose], context: ArrayLike | None = None) -> dict:

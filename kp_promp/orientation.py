@@ -14,10 +14,10 @@ from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
+from kp_promp import quaternion as quat
 
-__all__ = ["OrientationGaussian", "angular_velocity_command", "log_map", "orientation_product",
-           "quaternion_mean"]
+__all__ = ["OrientationGaussian", "angular_velocity_command", "fuse_orientations", "log_map",
+           "orientation_product", "quaternion_mean"]
 
 
 def log_map(q: ArrayLike, target: ArrayLike) -> NDArray:
@@ -25,7 +25,7 @@ def log_map(q: ArrayLike, target: ArrayLike) -> NDArray:
 
     Shapes (..., 4) -> (..., 3); the shortest rotation (angle <= pi).
     """
-    return (Rotation.from_quat(target) * Rotation.from_quat(q).inv()).as_rotvec()
+    return quat.relative_rotvec(q, target)
 
 
 def _canonical(q: NDArray) -> NDArray:
@@ -42,14 +42,14 @@ def quaternion_mean(quaternions: ArrayLike, weights: ArrayLike | None = None, it
     """
     q = np.asarray(quaternions, dtype=float)
     w = np.full(len(q), 1.0 / len(q)) if weights is None else np.asarray(weights, dtype=float) / np.sum(weights)
-    eigenvalues, eigenvectors = np.linalg.eigh((w[:, None] * q).T @ q)
-    mean = Rotation.from_quat(eigenvectors[:, -1])
+    _, eigenvectors = np.linalg.eigh((w[:, None] * q).T @ q)
+    mean = eigenvectors[:, -1]
     for _ in range(iterations):
-        step = w @ (Rotation.from_quat(q) * mean.inv()).as_rotvec()
-        mean = Rotation.from_rotvec(step) * mean
+        step = w @ quat.relative_rotvec(mean, q)
+        mean = quat.multiply(quat.exp(step), mean)
         if np.linalg.norm(step) < 1e-14:
             break
-    return _canonical(mean.as_quat())
+    return _canonical(mean / np.linalg.norm(mean))
 
 
 @dataclass(frozen=True)
@@ -66,33 +66,77 @@ class OrientationGaussian:
         q = np.asarray(quaternions, dtype=float)
         w = np.full(len(q), 1.0 / len(q)) if weights is None else np.asarray(weights, dtype=float) / np.sum(weights)
         mean = quaternion_mean(q, w)
-        r = (Rotation.from_quat(q) * Rotation.from_quat(mean).inv()).as_rotvec()
+        r = quat.relative_rotvec(mean, q)
         return cls(mean, (w[:, None] * r).T @ r + strength * prior_std**2 * np.eye(3))
 
     def rotated(self, rotation: ArrayLike) -> OrientationGaussian:
         """Expressed in a parent frame: ``q' = q_frame q``, ``Sigma' = R Sigma R^T``."""
-        frame = Rotation.from_quat(rotation)
-        r = frame.as_matrix()
-        return OrientationGaussian(_canonical((frame * Rotation.from_quat(self.mean)).as_quat()),
-                                   r @ self.covariance @ r.T)
+        r = quat.to_matrix(rotation)
+        return OrientationGaussian(_canonical(quat.multiply(rotation, self.mean)), r @ self.covariance @ r.T)
 
 
 def orientation_product(gaussians: Sequence[OrientationGaussian], iterations: int = 10) -> OrientationGaussian:
-    """Product of Gaussians on SO(3), by Gauss-Newton in the tangent space at the estimate.
+    """Product of Gaussians on SO(3) (see :func:`fuse_orientations`, here for one variable)."""
+    means, covariances = fuse_orientations(np.array([[g.mean for g in gaussians]]),
+                                           np.array([[g.covariance for g in gaussians]]), iterations)
+    return OrientationGaussian(means[0], covariances[0])
 
-    The fused mean minimises ``sum_i Log(mu_i mu^-1)^T Sigma_i^-1 Log(mu_i mu^-1)``; the
-    fused covariance is ``(sum_i Sigma_i^-1)^-1`` (the tangent-space analogue of eq. 6).
+
+def _skew(v: NDArray) -> NDArray:
+    """Cross-product matrices (..., 3, 3) of vectors (..., 3)."""
+    out = np.zeros(v.shape + (3,))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
+def inverse_right_jacobian(phi: NDArray) -> NDArray:
+    """``J_r^-1(phi)`` of SO(3), (..., 3, 3): ``Log(Exp(phi) Exp(d)) ~ phi + J_r^-1(phi) d``.
+
+    ``J_r^-1 = I + [phi]/2 + (1/theta^2 - (1 + cos theta) / (2 theta sin theta)) [phi]^2``;
+    the coefficient tends to 1/12 for small angles.
     """
-    precisions = [np.linalg.inv(g.covariance) for g in gaussians]
-    covariance = np.linalg.inv(sum(precisions))
-    mean = Rotation.from_quat(gaussians[int(np.argmin([np.trace(g.covariance) for g in gaussians]))].mean)
+    theta = np.linalg.norm(phi, axis=-1)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    coefficient = np.where(small, 1.0 / 12.0,
+                           1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(np.where(small, 1.0, safe))))
+    k = _skew(phi)
+    return np.eye(3) + 0.5 * k + coefficient[..., None, None] * (k @ k)
+
+
+def fuse_orientations(means: NDArray, covariances: NDArray, iterations: int = 10,
+                      initial: NDArray | None = None) -> tuple[NDArray, NDArray]:
+    """Products of Gaussians on SO(3), by Gauss-Newton in the tangent space, batched.
+
+    ``means`` (K, F, 4) and ``covariances`` (K, F, 3, 3) hold F factors for each of K
+    variables. The fused mean minimises ``sum_i e_i^T Sigma_i^-1 e_i`` with
+    ``e_i = Log(mu_i mu^-1)``; with the exact Jacobian of ``e_i`` under ``mu <- Exp(d) mu``,
+    ``-J_r^-1(e_i)``, Gauss-Newton converges quadratically from the most certain factor.
+    The fused covariance is the inverse Gauss-Newton Hessian at the mean, which is
+    ``(sum_i Sigma_i^-1)^-1`` (eq. 6) when the factors agree. ``initial`` (K, 4) warm-starts
+    the iterations (e.g. from the previous fusion when an object moved a little).
+    """
+    precisions = np.linalg.inv(covariances)
+    if initial is None:
+        best = np.argmin(np.trace(covariances, axis1=2, axis2=3), axis=1)
+        mean = means[np.arange(means.shape[0]), best]
+    else:
+        mean = np.asarray(initial, dtype=float)
     for _ in range(iterations):
-        info = sum(p @ (Rotation.from_quat(g.mean) * mean.inv()).as_rotvec() for p, g in zip(precisions, gaussians))
-        step = covariance @ info
-        mean = Rotation.from_rotvec(step) * mean
-        if np.linalg.norm(step) < 1e-14:
+        errors = quat.relative_rotvec(mean[:, None], means)  # (K, F, 3)
+        jac = inverse_right_jacobian(errors)
+        weighted = np.swapaxes(jac, -1, -2) @ precisions  # J^T P, (K, F, 3, 3)
+        hessian = (weighted @ jac).sum(axis=1)
+        step = np.linalg.solve(hessian, (weighted @ errors[..., None]).sum(axis=1))[..., 0]
+        mean = quat.multiply(quat.exp(step), mean)
+        mean /= np.linalg.norm(mean, axis=-1, keepdims=True)
+        if np.max(np.abs(step)) < 1e-6:  # rad; converging quadratically, what is left is ~step^2
             break
-    return OrientationGaussian(_canonical(mean.as_quat()), 0.5 * (covariance + covariance.T))
+    # the Hessian of the last linearisation, within one (converged) step of the mean
+    covariance = np.linalg.inv(hessian)
+    mean = np.where(mean[:, 3:] < 0.0, -mean, mean)
+    return mean, 0.5 * (covariance + np.swapaxes(covariance, 1, 2))
 
 
 def angular_velocity_command(q: ArrayLike, target: OrientationGaussian, gain: NDArray, error_covariance: NDArray,
@@ -102,11 +146,10 @@ def angular_velocity_command(q: ArrayLike, target: OrientationGaussian, gain: ND
     ``Delta theta = Log_q(mu_q)``; with ``Delta theta ~ N(Delta theta_d, Sigma_theta)`` and
     ``Delta theta_d ~ N(0, Sigma_theta_d)``, the conditional mean of
     ``omega_d = K_ori (Delta theta - Delta theta_d)`` is
-    ``K_ori (Sigma_theta^-1 + Sigma_theta_d^-1)^-1 Sigma_theta_d^-1 Delta theta``.
+    ``K_ori (Sigma_theta^-1 + Sigma_theta_d^-1)^-1 Sigma_theta_d^-1 Delta theta``, computed
+    as ``K_ori Sigma_theta (Sigma_theta + Sigma_theta_d)^-1 Delta theta`` (the same matrix).
     """
     delta = log_map(q, target.mean)
-    blend = np.linalg.solve(np.linalg.inv(error_covariance) + np.linalg.inv(target.covariance),
-                            np.linalg.solve(target.covariance, delta))
-    omega = gain @ blend
+    omega = gain @ (error_covariance @ np.linalg.solve(error_covariance + target.covariance, delta))
     norm = np.linalg.norm(omega)
     return omega if norm <= max_angular_velocity else omega * (max_angular_velocity / norm)

@@ -1,17 +1,13 @@
-"""Rigid poses and unit quaternions (x, y, z, w, as in ROS messages).
-
-Rotations are delegated to :class:`scipy.spatial.transform.Rotation`, whose quaternion
-convention is also scalar-last.
-"""
+"""Rigid poses and unit quaternions (x, y, z, w, as in ROS messages)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
-
+from kp_promp import quaternion as quat
 from kp_promp.validation import finite_array
 
 __all__ = ["Pose", "QUATERNION_NORM_TOLERANCE", "unit_quaternion"]
@@ -21,12 +17,15 @@ QUATERNION_NORM_TOLERANCE = 1e-3
 
 
 def unit_quaternion(value: ArrayLike, name: str = "orientation") -> NDArray:
-    """A finite (4,) quaternion with norm 1 +/- 1e-3, normalised exactly."""
+    """A finite (4,) quaternion with norm 1 +/- 1e-3, normalised.
+
+    One already unit to rounding is returned unchanged, so documents round-trip exactly.
+    """
     q = finite_array(value, name, shape=(4,))
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise ValueError(f"{name}: not a unit quaternion (norm {norm:.6g}; expected x, y, z, w with norm 1)")
-    return q / norm
+    return q if abs(norm - 1.0) <= 1e-12 else q / norm
 
 
 @dataclass(frozen=True)
@@ -53,7 +52,7 @@ class Pose:
     @classmethod
     def from_rotation(cls, position: ArrayLike, rotation: NDArray) -> Pose:
         """From a position and a (3, 3) rotation matrix."""
-        return cls(np.asarray(position, dtype=float).copy(), Rotation.from_matrix(rotation).as_quat())
+        return cls(np.asarray(position, dtype=float).copy(), quat.from_matrix(rotation))
 
     @classmethod
     def from_dict(cls, document: dict, name: str = "pose") -> Pose:
@@ -63,19 +62,19 @@ class Pose:
     def to_dict(self) -> dict:
         return {"position": self.position.tolist(), "orientation": self.orientation.tolist()}
 
-    @property
+    @cached_property
     def rotation(self) -> NDArray:
-        """Rotation matrix (3, 3)."""
-        return Rotation.from_quat(self.orientation).as_matrix()
+        """Rotation matrix (3, 3), computed once per pose."""
+        return quat.to_matrix(self.orientation)
 
     def inverse(self) -> Pose:
-        r = Rotation.from_quat(self.orientation).inv()
-        return Pose(-r.apply(self.position), r.as_quat())
+        inverse = quat.conjugate(self.orientation)
+        return Pose(-quat.rotate(inverse, self.position), inverse)
 
     def compose(self, other: Pose) -> Pose:
         """``self * other``: ``other`` expressed in this pose's parent frame."""
-        r = Rotation.from_quat(self.orientation)
-        return Pose(r.apply(other.position) + self.position, (r * Rotation.from_quat(other.orientation)).as_quat())
+        return Pose(quat.rotate(self.orientation, other.position) + self.position,
+                    quat.multiply(self.orientation, other.orientation))
 
     def apply(self, points: ArrayLike) -> NDArray:
         """Map points (..., 3) from this frame to the parent frame."""

@@ -278,3 +278,24 @@ def test_fit_mixture_bad_input():
         fit_mixture(np.zeros((3, 2)), np.ones((3, 1)), np.ones(2), -1.0)
     with pytest.raises(ValueError, match="NaN"):
         fit_mixture(np.full((3, 2), np.nan), np.ones((3, 1)), np.ones(2), 1.0)
+
+
+def test_orientation_fusion_finds_the_weighted_minimiser():
+    """The fused mean minimises sum_i Log(mu_i mu^-1)^T Sigma_i^-1 Log(mu_i mu^-1)."""
+    from scipy.optimize import minimize
+
+    from kp_promp import quaternion as quat
+    from kp_promp.orientation import fuse_orientations
+    rng = np.random.default_rng(20)
+    for _ in range(5):
+        means = quat.exp(rng.normal(scale=0.8, size=(3, 3)))
+        covariances = np.array([np.diag(rng.uniform(0.001, 0.3, 3)) for _ in range(3)])
+        fused, covariance = fuse_orientations(means[None], covariances[None])
+
+        def cost(r, base=fused[0]):
+            errors = quat.relative_rotvec(quat.multiply(quat.exp(r), base), means)
+            return sum(e @ np.linalg.solve(c, e) for e, c in zip(errors, covariances))
+
+        best = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
+        assert np.linalg.norm(best.x) < 1e-6
+        assert np.all(np.linalg.eigvalsh(covariance[0]) > 0)

@@ -1,0 +1,75 @@
+"""Safety of joint commands, always on: joint position, velocity, torque and torque-rate limits.
+
+Two layers:
+
+* :func:`joint_acceleration_bounds` bounds the commanded joint accelerations so that
+  every joint can still brake (at ``brake_acceleration``) before its position limit
+  minus a margin, and never exceeds a fraction of its velocity limit after one step;
+  near a limit this acts as damping towards it.
+* :class:`TorqueGuard` refuses non-finite input (no command at all, with a reason),
+  saturates torques at the Panda's limits and limits their rate of change.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kp_promp.robot import PandaLimits
+
+__all__ = ["TorqueGuard", "joint_acceleration_bounds"]
+
+
+def joint_acceleration_bounds(q: NDArray, dq: NDArray, dt: float, limits: PandaLimits, margin: float = 0.05,
+                              brake_acceleration: float = 5.0, velocity_fraction: float = 0.9
+                              ) -> tuple[NDArray, NDArray]:
+    """Lower and upper bounds (7,) on joint accelerations for the next step of ``dt``.
+
+    The velocity towards a limit may not exceed ``sqrt(2 a_brake d)``, with ``d`` the
+    distance to the limit minus ``margin``, nor ``velocity_fraction`` of the velocity
+    limit; the bounds are the accelerations that reach those velocities in one step.
+    Inside the margin the allowed velocity towards the limit is zero, so the joint is
+    pushed back out.
+    """
+    room_up = np.maximum(limits.position_upper - margin - q, 0.0)
+    room_down = np.maximum(q - (limits.position_lower + margin), 0.0)
+    v_cap = velocity_fraction * limits.velocity
+    v_up = np.minimum(np.sqrt(2.0 * brake_acceleration * room_up), v_cap)
+    v_down = np.minimum(np.sqrt(2.0 * brake_acceleration * room_down), v_cap)
+    return (-v_down - dq) / dt, (v_up - dq) / dt
+
+
+@dataclass
+class TorqueGuard:
+    """Saturates and rate-limits torques; refuses to command from non-finite numbers."""
+
+    limits: PandaLimits
+    dt: float = 0.001
+    previous: NDArray | None = None
+
+    def reset(self, torque: NDArray | None = None) -> None:
+        """Forget the previous command (the next one is rate-limited from ``torque``)."""
+        self.previous = None if torque is None else np.asarray(torque, dtype=float).copy()
+
+    def check_inputs(self, **arrays: NDArray) -> str | None:
+        """The reason to command nothing, or None when every input is finite."""
+        for name, value in arrays.items():
+            if value is None or not np.all(np.isfinite(value)):
+                return f"non-finite {name}"
+        return None
+
+    def apply(self, torque: NDArray) -> tuple[NDArray | None, str | None]:
+        """Saturated, rate-limited torque (7,), or ``(None, reason)`` when non-finite.
+
+        The first command is rate-limited from zero, the torque of a robot that only
+        compensates gravity.
+        """
+        if not np.all(np.isfinite(torque)):
+            return None, "non-finite torque computed"
+        previous = np.zeros_like(self.limits.torque) if self.previous is None else self.previous
+        step = self.limits.torque_rate * self.dt
+        limited = np.clip(np.clip(torque, -self.limits.torque, self.limits.torque), previous - step, previous + step)
+        self.previous = limited
+        return limited.copy(), None

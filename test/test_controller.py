@@ -1,0 +1,248 @@
+"""The control phase (eq. 7-10): double integrator, closed loop on the Pinocchio Panda, safety."""
+
+import numpy as np
+import pytest
+from synthetic import GRASP_IN_DRILL, demo_set, drill_pose
+
+from kp_promp import quaternion as quat
+from kp_promp.basis import OptimalBasis
+from kp_promp.controller import TrajectoryTracker
+from kp_promp.distribution import Gaussian
+from kp_promp.model import learn
+from kp_promp.orientation import OrientationGaussian, angular_velocity_command
+from kp_promp.robot import READY_CONFIGURATION, PandaModel, panda_limits
+from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
+from kp_promp.skill import ControllerGains, SkillController
+
+KEYS = np.array([[0.0, 0.0, 0.0], [0.2, 0.1, 0.0], [0.3, -0.1, 0.1], [0.5, 0.0, 0.0]])
+DURATIONS = np.array([1.5, 1.0, 1.5])
+
+
+def tracker_and_weights(variances):
+    """A 3-D double integrator task: key position k has variance variances[k] (m^2)."""
+    basis = OptimalBasis(DURATIONS, 3)
+    mean = np.concatenate([KEYS.ravel(), np.zeros(6)])
+    covariance = np.diag(np.concatenate([np.repeat(variances, 3), np.full(6, 1e-6)]))
+    eye = np.eye(3)
+    tracker = TrajectoryTracker(basis, 100.0 * eye, 20.0 * eye, 0.002**2 * eye, 0.02**2 * eye)
+    return tracker, Gaussian(mean, covariance), basis
+
+
+def test_on_the_mean_the_command_is_the_reference_acceleration():
+    tracker, weights, basis = tracker_and_weights([1e-4, 1e-2, 1e-6, 1e-4])
+    for t in np.linspace(0, basis.duration, 13):
+        y, yd, ydd = basis.rows_at(t) @ basis.weight_matrix(weights.mean)
+        command = tracker.command(weights, t, y, yd)
+        np.testing.assert_allclose(command.acceleration, ydd, atol=1e-9)
+        np.testing.assert_allclose(command.reference, y, atol=1e-12)
+
+
+def test_kalman_form_equals_the_information_form_of_notes():
+    tracker, weights, basis = tracker_and_weights([1e-4, 1e-2, 1e-6, 1e-4])
+    rng = np.random.default_rng(0)
+    t = 1.7
+    y, yd = rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.1
+    phi, phi_d, phi_dd = tracker.basis_matrices(t)
+    posterior = tracker.condition(weights, phi, phi_d, y, yd)
+    inv_y, inv_yd = np.linalg.inv(tracker.noise[:3, :3]), np.linalg.inv(tracker.noise[3:, 3:])
+    sigma = np.linalg.inv(np.linalg.inv(weights.covariance) + phi.T @ inv_y @ phi + phi_d.T @ inv_yd @ phi_d)
+    mu = weights.mean
+    mean = mu + sigma @ (phi.T @ inv_y @ (y - phi @ mu) + phi_d.T @ inv_yd @ (yd - phi_d @ mu))
+    np.testing.assert_allclose(posterior.covariance, sigma, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(posterior.mean, mean, atol=1e-10)
+    # and the command equals eq. 8 written with the time-varying gains of eq. 9
+    k_eff, d_eff = tracker.effective_gains(weights, t)
+    mu_w = weights.mean
+    eq8 = -k_eff @ (y - phi @ mu_w) - d_eff @ (yd - phi_d @ mu_w) + phi_dd @ mu_w
+    np.testing.assert_allclose(tracker.command(weights, t, y, yd).acceleration, eq8, atol=1e-8)
+
+
+def test_stiffness_is_lower_where_the_demonstrations_vary():
+    tracker, weights, basis = tracker_and_weights([1e-6, 1e-6, 5e-2, 1e-6])
+    k_agree, _ = tracker.effective_gains(weights, basis.knots[1])
+    k_vary, _ = tracker.effective_gains(weights, basis.knots[2])
+    stiff = np.linalg.eigvalsh(0.5 * (k_agree + k_agree.T))
+    soft = np.linalg.eigvalsh(0.5 * (k_vary + k_vary.T))
+    assert stiff.min() > 0.5 * 100.0, "where demos agree K~ stays near the design K"
+    assert soft.max() < 0.1 * stiff.min(), "where demos vary the controller is compliant"
+
+
+@pytest.mark.parametrize("offset", [[0.03, -0.02, 0.01], [-0.05, 0.0, 0.04]])
+def test_off_the_mean_it_converges(offset):
+    tracker, weights, basis = tracker_and_weights([1e-6, 1e-6, 1e-6, 1e-6])
+    y0 = basis.rows_at(0.0)[0] @ basis.weight_matrix(weights.mean) + offset
+    y, yd, dt = y0.copy(), np.zeros(3), 0.001
+    errors = []
+    for t in np.arange(0.0, basis.duration, dt):
+        a = tracker.command(weights, t, y, yd).acceleration
+        yd = yd + a * dt
+        y = y + yd * dt
+        errors.append(np.linalg.norm(y - basis.rows_at(min(t + dt, basis.duration))[0]
+                                     @ basis.weight_matrix(weights.mean)))
+    assert errors[0] > 0.01
+    assert errors[-1] < 1e-3 and max(errors[-500:]) < 2e-3
+
+
+@pytest.fixture(scope="module")
+def model():
+    return learn(demo_set(0, 8), 0.15, 2.0)
+
+
+def simulate(controller, robot, q, dq, seconds, dt=0.001, on_step=None):
+    """Pinocchio ABA at 1 kHz (gravity compensated, as the Panda), semi-implicit Euler."""
+    log = {"t": [], "q": [], "dq": [], "torque": [], "position": [], "planned": [], "events": [], "phase": []}
+    for i in range(int(round(seconds / dt))):
+        if on_step is not None:
+            on_step(i * dt)
+        result = controller.step(q, dq, dt)
+        assert result.torque is not None, result.reason
+        ddq = robot.forward_dynamics(q, dq, result.torque)
+        dq = dq + ddq * dt
+        q = q + dq * dt
+        for key, value in (("t", i * dt), ("q", q), ("dq", dq), ("torque", result.torque),
+                           ("position", result.position), ("planned", result.planned_position),
+                           ("phase", result.phase)):
+            log[key].append(value)
+        log["events"] += [(i * dt, e) for e in result.events]
+        if result.done:
+            break
+    return {k: (v if k == "events" else np.array(v)) for k, v in log.items()}
+
+
+def assert_within_limits(log, limits, dt=0.001):
+    assert np.all(np.abs(log["torque"]) <= limits.torque + 1e-9)
+    rate = np.abs(np.diff(log["torque"], axis=0)) / dt
+    assert rate.max() <= limits.torque_rate * (1 + 1e-9)
+    assert np.all(log["q"] >= limits.position_lower) and np.all(log["q"] <= limits.position_upper)
+    assert np.all(np.abs(log["dq"]) <= limits.velocity)
+
+
+def test_closed_loop_follows_the_mean_and_reaches_every_key_position(model):
+    robot, limits = PandaModel(), panda_limits()
+    controller = SkillController(model, robot=robot)
+    drill = {"drill": drill_pose(0.5, -0.3, 0.3)}
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    events = controller.start(q, dq, drill)
+    assert [e.action for e in events] == ["open"]
+    log = simulate(controller, robot, q, dq, model.timing.total + 5.0)
+    errors = np.linalg.norm(log["position"] - log["planned"], axis=1)
+    assert np.sqrt(np.mean(errors**2)) < 0.005
+    keys = controller.weights.mean[:15].reshape(5, 3)
+    for k, knot in enumerate(model.basis.knots):
+        at = np.argmin(np.abs(log["phase"] - knot))
+        assert np.linalg.norm(log["position"][at] - keys[k]) < 0.002, f"key position {k + 1}"
+    assert [(e.key, e.action) for _, e in log["events"]] == [(2, "close"), (4, "open")]
+    assert_within_limits(log, limits)
+
+
+def test_adapts_when_the_drill_jumps_mid_motion(model):
+    robot, limits = PandaModel(), panda_limits()
+    controller = SkillController(model, robot=robot)
+    before, after = drill_pose(0.5, -0.3, 0.3), drill_pose(0.56, -0.36, -0.2)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    controller.start(q, dq, {"drill": before})
+    grasp_time = model.basis.knots[2]
+
+    jumped = []
+
+    def jump(t):
+        if t >= 0.4 * grasp_time and not jumped:
+            jumped.append(t)
+            assert controller.set_frames({"drill": after})
+
+    log = simulate(controller, robot, q, dq, grasp_time + 0.5, on_step=jump)
+    at_grasp = np.argmin(np.abs(log["phase"] - grasp_time))
+    target = after.apply(GRASP_IN_DRILL)
+    assert np.linalg.norm(log["position"][at_grasp] - target) < 0.003
+    assert np.linalg.norm(before.apply(GRASP_IN_DRILL) - target) > 0.05
+    assert_within_limits(log, limits)
+    # once the gripper holds the drill, new drill poses are ignored (it moves with the hand)
+    assert controller.set_frames({"drill": before}) is False
+
+
+@pytest.mark.parametrize("degrees", [90.0, 170.0])
+def test_orientation_converges_the_short_way(degrees):
+    target = OrientationGaussian(np.array([1.0, 0.0, 0.0, 0.0]), 1e-4 * np.eye(3))
+    start = quat.multiply(quat.exp([0.0, 0.0, np.deg2rad(degrees)]), target.mean)
+    q, omega, dt = start, np.zeros(3), 0.001
+    gain, error_cov = 4.0 * np.eye(3), np.deg2rad(2.0) ** 2 * np.eye(3)
+    remaining = []
+    for _ in range(6000):
+        omega_d = angular_velocity_command(q, target, gain, error_cov, 1.0)
+        omega = omega + (-40.0 * (omega - omega_d)) * dt
+        q = quat.multiply(quat.exp(omega * dt), q)
+        remaining.append(quat.relative_rotvec(q, target.mean))
+    remaining = np.array(remaining)
+    angle = np.linalg.norm(remaining, axis=1)
+    assert angle[-1] < np.deg2rad(0.1)
+    assert np.all(np.diff(angle) <= 1e-9), "the angle to go only shrinks: never the long way round"
+    # the rotation left to do is about -z all along: back the way it came
+    assert np.all(remaining[:, 2] <= 1e-9) and np.abs(remaining[:, :2]).max() < 1e-9
+
+
+def test_angular_velocity_follows_eq_10_and_is_clipped():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+    sigma_d, sigma = a @ a.T * 1e-2 + 1e-3 * np.eye(3), b @ b.T * 1e-3 + 1e-4 * np.eye(3)
+    target = OrientationGaussian(quat.exp([0.1, -0.2, 0.05]), sigma_d)
+    q = quat.exp([0.0, 0.05, 0.0])
+    gain = np.diag([3.0, 4.0, 5.0])
+    delta = quat.relative_rotvec(q, target.mean)
+    literal = gain @ np.linalg.inv(np.linalg.inv(sigma) + np.linalg.inv(sigma_d)) @ np.linalg.inv(sigma_d) @ delta
+    np.testing.assert_allclose(angular_velocity_command(q, target, gain, sigma, 10.0), literal, atol=1e-12)
+    clipped = angular_velocity_command(q, target, gain, sigma, 0.05)
+    np.testing.assert_allclose(np.linalg.norm(clipped), 0.05)
+    np.testing.assert_allclose(clipped / 0.05, literal / np.linalg.norm(literal), atol=1e-12)
+
+
+def test_joint_bounds_keep_a_joint_off_its_limit():
+    limits = panda_limits()
+    q, dq, dt = READY_CONFIGURATION.copy(), np.zeros(7), 0.001
+    q[3] = limits.position_upper[3] - 0.3
+    for _ in range(3000):  # push joint 4 at 20 rad/s^2 towards its upper limit
+        lower, upper = joint_acceleration_bounds(q, dq, dt, limits)
+        ddq = np.clip(np.array([0, 0, 0, 20.0, 0, 0, 0]), lower, upper)
+        dq = dq + ddq * dt
+        q = q + dq * dt
+        assert q[3] <= limits.position_upper[3] and abs(dq[3]) <= limits.velocity[3]
+    assert q[3] > limits.position_upper[3] - 0.06
+
+
+def test_torque_guard_saturates_rate_limits_and_refuses_nan():
+    limits = panda_limits()
+    guard = TorqueGuard(limits, 0.001)
+    first, _ = guard.apply(np.full(7, 200.0))
+    np.testing.assert_allclose(first, 1.0), "rate-limited from zero"
+    for _ in range(200):
+        torque, _ = guard.apply(np.full(7, 200.0))
+    np.testing.assert_allclose(torque, limits.torque)
+    assert guard.apply(np.full(7, np.nan)) == (None, "non-finite torque computed")
+    assert guard.check_inputs(q=np.array([0.0, np.inf])) == "non-finite q"
+
+
+def test_skill_refuses_non_finite_state(model):
+    controller = SkillController(model)
+    assert controller.step(READY_CONFIGURATION, np.zeros(7)).reason == "not started"
+    controller.start(READY_CONFIGURATION, np.zeros(7), {"drill": drill_pose(0.5, -0.3, 0.0)})
+    bad = READY_CONFIGURATION.copy()
+    bad[2] = np.nan
+    result = controller.step(bad, np.zeros(7))
+    assert result.torque is None and result.reason == "non-finite q"
+    assert controller.phase == 0.0, "a refused cycle does not advance the phase"
+    with pytest.raises(ValueError, match="needs the pose of"):
+        controller.set_frames({})
+
+
+def test_payload_weight_is_carried_after_the_grasp(model):
+    gains = ControllerGains(payload_mass=1.0)
+    controller = SkillController(model, gains)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    controller.start(q, dq, {"drill": drill_pose(0.5, -0.3, 0.3)})
+    controller.phase = model.basis.knots[2] - 1e-4
+    controller.step(q, dq)  # reaches the grasp knot: the gripper closes, the arm waits
+    assert controller._closing and not controller._holding_payload
+    for _ in range(int(gains.gripper_dwell / 0.001) + 1):
+        controller.step(q, dq)
+    assert controller._holding_payload
+    _, _, jacobian, _ = controller.robot.kinematics(q, dq)
+    np.testing.assert_allclose(controller._payload_torque(jacobian), 9.81 * jacobian[2])
