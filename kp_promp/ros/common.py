@@ -1,0 +1,140 @@
+"""What the kp_promp nodes share: QoS profiles, message conversions, parameters, ``main``.
+
+QoS, chosen on purpose
+----------------------
+* :data:`LATCHED` (reliable, transient local, keep last 1): the model and the key
+  positions, so that a node started later still receives the current one.
+* :data:`RELIABLE` (reliable, volatile, keep last 10): joint states, commands, events;
+  nothing of these may be lost in lockstep and on one host it costs nothing.
+* :data:`SENSOR` (best effort, volatile, keep last 1): object poses from a camera, where
+  a lost sample is replaced by the next one 33 ms later. It matches reliable and
+  best-effort publishers alike.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, Mapping
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Pose as PoseMsg
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from kp_promp.robot import ARM_JOINTS, FINGER_JOINTS
+from kp_promp.transforms import Pose
+
+__all__ = ["LATCHED", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state", "declare_parameters",
+           "pose_from_msg", "pose_to_msg", "run_node"]
+
+LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+SENSOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                    durability=DurabilityPolicy.VOLATILE)
+
+
+class ArmState:
+    """The arm part of a JointState: ``q`` (7,), ``dq`` (7,), finger width (m), stamp (s)."""
+
+    __slots__ = ("q", "dq", "finger_width", "stamp")
+
+    def __init__(self, q: np.ndarray, dq: np.ndarray, finger_width: float, stamp: float):
+        self.q, self.dq, self.finger_width, self.stamp = q, dq, finger_width, stamp
+
+
+def arm_state(message: JointState) -> ArmState:
+    """Validated arm state from a JointState, matched by joint name (any order).
+
+    Raises ``ValueError`` naming what is wrong: a missing arm joint, lengths that do not
+    match the names, non-finite values. Missing finger joints give a width of NaN.
+    """
+    names = list(message.name)
+    if len(message.position) != len(names) or (len(message.velocity) not in (0, len(names))):
+        raise ValueError(f"joint state: {len(names)} names but {len(message.position)} positions and "
+                         f"{len(message.velocity)} velocities")
+    index = {name: i for i, name in enumerate(names)}
+    missing = [j for j in ARM_JOINTS if j not in index]
+    if missing:
+        raise ValueError(f"joint state: missing joints {missing}")
+    arm = [index[j] for j in ARM_JOINTS]
+    position = np.asarray(message.position, dtype=float)
+    velocity = np.asarray(message.velocity, dtype=float) if len(message.velocity) else np.zeros(len(names))
+    q, dq = position[arm], velocity[arm]
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        raise ValueError("joint state: non-finite position or velocity of an arm joint")
+    fingers = [index[j] for j in FINGER_JOINTS if j in index]
+    width = float(np.sum(position[fingers])) if len(fingers) == len(FINGER_JOINTS) else float("nan")
+    stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+    return ArmState(q, dq, width, stamp)
+
+
+def pose_from_msg(message: PoseMsg, name: str = "pose") -> Pose:
+    """Validated :class:`Pose` (finite, unit quaternion) from a geometry_msgs/Pose."""
+    p, o = message.position, message.orientation
+    return Pose.create([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], name)
+
+
+def pose_to_msg(pose: Pose) -> PoseMsg:
+    message = PoseMsg()
+    message.position.x, message.position.y, message.position.z = (float(v) for v in pose.position)
+    o = message.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in pose.orientation)
+    return message
+
+
+def declare_parameters(node: Node, parameters: Mapping[str, tuple[object, str]]) -> None:
+    """Declare ``name -> (default, description)``; the YAML in config/ holds the same defaults."""
+    for name, (default, description) in parameters.items():
+        node.declare_parameter(name, default, ParameterDescriptor(description=description))
+
+
+class ThrottledLog:
+    """Warnings of one kind at most once per ``period`` seconds (steady clock), with counts."""
+
+    def __init__(self, node: Node, period: float = 1.0):
+        self.node, self.period = node, period
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warn(self, kind: str, message: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(kind, -np.inf) >= self.period:
+            more = self._suppressed.pop(kind, 0)
+            self.node.get_logger().warning(message + (f" ({more} more like this suppressed)" if more else ""))
+            self._last[kind] = now
+        else:
+            self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
+
+
+def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
+    """Run one node until SIGINT/SIGTERM: exit code 0; 2 when it cannot be configured."""
+    from kp_promp.runtime import single_threaded_blas
+    _blas = single_threaded_blas()  # noqa: F841  (small matrices: see kp_promp.runtime)
+    rclpy.init(args=list(sys.argv if argv is None else argv))
+    node = None
+    try:
+        try:
+            node = factory()
+        except ValueError as error:  # only construction: callbacks never raise
+            rclpy.logging.get_logger(name).fatal(f"configuration error: {error}")
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

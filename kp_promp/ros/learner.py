@@ -1,0 +1,178 @@
+"""``kp_learner``: learns the skill from the demonstration files and publishes the model.
+
+Interface (names relative to the node, ``kp_learner``)
+------------------------------------------------------
+srv ``~/learn``      std_srvs/Trigger: learn from every ``<prefix>NNN.json`` in ``demo_dir``; on
+                     success publish the model. Invalid demonstrations are refused: nothing is
+                     published and the response says which file and field is wrong.
+pub ``~/model``      std_msgs/String (latched): the model document (JSON, as ``kp-promp learn``
+                     writes it), so a controller started later gets it.
+pub ``~/mean_path``  nav_msgs/Path (latched): the mean trajectory in ``panda_link0`` for the
+                     latest task frame poses (``/<frame>/pose``), or those of the last
+                     demonstration until one arrives; updated when a frame moves more than
+                     ``path_update_distance``.
+sub ``/kp_recorder/events`` std_msgs/String: with ``learn_on_finish`` the learner learns after
+                     every successful ``finish_demo``.
+
+Parameters give the limits of the timing, the frames, the mixture components and the
+regulariser, and optionally ``model_path`` where the model is also written (atomically).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path as PathMsg
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from kp_promp.demonstration import load_demonstrations
+from kp_promp.model import KPModel, Regularization, learn
+from kp_promp.robot import BASE_FRAME
+from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, declare_parameters, pose_from_msg,
+                                 pose_to_msg, run_node)
+from kp_promp.transforms import Pose
+
+__all__ = ["PARAMETERS", "LearnerNode", "main"]
+
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "demo_dir": ("demos", "folder of the demonstration files"),
+    "file_prefix": ("demo_", "demonstration files are <prefix>NNN.json"),
+    "v_max": ([0.15, 0.15, 0.15], "m/s per axis: velocity limit of the timing (paper: 0.15)"),
+    "a_max": ([2.0, 2.0, 2.0], "m/s^2 per axis: acceleration limit of the timing (paper: 2)"),
+    "frames": (["drill"], "task frames besides the base; empty: every frame all demonstrations carry"),
+    "components": (1, "Gaussian mixture components (eq. 4)"),
+    "regularization": (1.0, "strength of the covariance prior (see kp_promp.distribution)"),
+    "timing_method": ("stretch", "common timing: stretch (paper's maximum, made feasible) or joint"),
+    "rest_at_gripper_actions": (True, "rest where the gripper acts instead of passing through"),
+    "min_demos": (2, "refuse to learn from fewer demonstrations"),
+    "learn_on_finish": (False, "learn after every successful finish_demo of /kp_recorder"),
+    "model_path": ("", "if set, also write the model document there"),
+    "path_samples": (200, "poses of the published mean path"),
+    "path_update_distance": (0.01, "m: a frame moving more than this updates the mean path"),
+}
+
+
+class LearnerNode(Node):
+    """See the module docstring."""
+
+    def __init__(self):
+        super().__init__("kp_learner")
+        declare_parameters(self, PARAMETERS)
+        self.demo_dir = Path(self.get_parameter("demo_dir").value).expanduser()
+        self.frames = [f for f in self.get_parameter("frames").value if f]
+        if self.get_parameter("components").value < 1 or self.get_parameter("min_demos").value < 1:
+            raise ValueError("components and min_demos must be at least 1")
+        self.model: KPModel | None = None
+        self._log = ThrottledLog(self)
+        self._frame_poses: dict[str, Pose] = {}
+        self._path_poses: dict[str, Pose] = {}
+        self._model_pub = self.create_publisher(String, "~/model", LATCHED)
+        self._path_pub = self.create_publisher(PathMsg, "~/mean_path", LATCHED)
+        self.create_service(Trigger, "~/learn", self._on_learn)
+        for name in self.frames:
+            self.create_subscription(PoseStamped, f"/{name}/pose", lambda m, n=name: self._on_frame(n, m), SENSOR)
+        if self.get_parameter("learn_on_finish").value:
+            self.create_subscription(String, "/kp_recorder/events", self._on_recorder_event, RELIABLE)
+        self.get_logger().info(f"learning from {self.demo_dir}/{self.get_parameter('file_prefix').value}NNN.json")
+
+    def _demo_files(self) -> list[Path]:
+        pattern = re.compile(re.escape(self.get_parameter("file_prefix").value) + r"\d+\.json")
+        if not self.demo_dir.is_dir():
+            return []
+        return sorted(p for p in self.demo_dir.iterdir() if pattern.fullmatch(p.name))
+
+    def learn(self) -> KPModel:
+        """Learn from the files and publish; raises ValueError (nothing published) on bad input."""
+        files = self._demo_files()
+        if len(files) < self.get_parameter("min_demos").value:
+            raise ValueError(f"found {len(files)} demonstration(s) in {self.demo_dir}, need at least "
+                             f"{self.get_parameter('min_demos').value}")
+        start = time.perf_counter()
+        demos = load_demonstrations(files)
+        model = learn(demos, self.get_parameter("v_max").value, self.get_parameter("a_max").value,
+                      frames=self.frames or None, components=self.get_parameter("components").value,
+                      regularization=Regularization(strength=self.get_parameter("regularization").value),
+                      timing_method=self.get_parameter("timing_method").value,
+                      rest_at_gripper_actions=self.get_parameter("rest_at_gripper_actions").value)
+        elapsed = time.perf_counter() - start
+        model_path = self.get_parameter("model_path").value
+        if model_path:
+            model.save(model_path)
+        self.model = model
+        self._model_pub.publish(String(data=model.to_json()))
+        self._path_poses = {**demos[-1].frames, **self._frame_poses}
+        self._publish_path()
+        self.get_logger().info(f"learned from {len(demos)} demonstrations in {elapsed * 1e3:.0f} ms: "
+                               f"T = {model.timing.total:.2f} s, frames {list(model.frames)}")
+        return model
+
+    def _on_learn(self, request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            model = self.learn()
+            response.success = True
+            response.message = (f"learned from {len(model.sources)} demonstrations: durations "
+                                f"{np.round(model.timing.durations, 3).tolist()} s")
+        except ValueError as error:
+            response.success, response.message = False, f"not learned: {error}"
+            self.get_logger().error(response.message)
+        except Exception as error:  # noqa: BLE001 - a service must answer whatever happens
+            response.success, response.message = False, f"internal error: {error!r}"
+            self.get_logger().error(response.message)
+        return response
+
+    def _on_recorder_event(self, message: String) -> None:
+        try:
+            event = json.loads(message.data)
+            finished = event.get("event") == "finish_demo" and event.get("ok") is True
+        except (json.JSONDecodeError, AttributeError):
+            self._log.warn("event", f"ignored a recorder event that is not a JSON object: {message.data[:80]!r}")
+            return
+        if finished and len(self._demo_files()) >= self.get_parameter("min_demos").value:
+            try:
+                self.learn()
+            except ValueError as error:
+                self.get_logger().error(f"not learned after finish_demo: {error}")
+
+    def _on_frame(self, name: str, message: PoseStamped) -> None:
+        try:
+            if message.header.frame_id not in ("", BASE_FRAME):
+                raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
+            pose = pose_from_msg(message.pose, f"/{name}/pose")
+        except ValueError as error:
+            self._log.warn(f"frame_{name}", f"ignored a pose of {name}: {error}")
+            return
+        self._frame_poses[name] = pose
+        previous = self._path_poses.get(name)
+        distance = self.get_parameter("path_update_distance").value
+        moved = previous is None or np.linalg.norm(previous.position - pose.position) > distance
+        if self.model is not None and moved:
+            self._path_poses[name] = pose
+            self._publish_path()
+
+    def _publish_path(self) -> None:
+        try:
+            t = np.linspace(0.0, self.model.timing.total, self.get_parameter("path_samples").value)
+            mean, _ = self.model.trajectory_distribution(t, self._path_poses)
+        except ValueError as error:
+            self._log.warn("path", f"no mean path: {error}")
+            return
+        message = PathMsg()
+        message.header.frame_id = BASE_FRAME
+        message.header.stamp = self.get_clock().now().to_msg()
+        for position in mean:
+            pose = PoseStamped()
+            pose.header = message.header
+            pose.pose = pose_to_msg(Pose(position, np.array([0.0, 0.0, 0.0, 1.0])))
+            message.poses.append(pose)
+        self._path_pub.publish(message)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(LearnerNode, "kp_learner", argv)

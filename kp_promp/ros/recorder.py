@@ -1,0 +1,282 @@
+"""``kp_recorder``: records key-position demonstrations with an "insert here" service.
+
+Interface (names relative to the node, ``kp_recorder``)
+-------------------------------------------------------
+srv ``~/start_demo``   std_srvs/Trigger: begin a demonstration (fails if one is in progress).
+srv ``~/insert_here``  std_srvs/Trigger: store the end-effector pose of the latest joint state
+                       (forward kinematics with Pinocchio, ``panda_hand_tcp`` in ``panda_link0``)
+                       and the gripper state. Fails, with the reason in the response, without a
+                       demonstration in progress, without a joint state younger than
+                       ``joint_state_timeout`` or without a pose of every task frame younger than
+                       ``frame_timeout``.
+srv ``~/finish_demo``  std_srvs/Trigger: write the demonstration (at least two key positions) to
+                       ``demo_dir/<prefix>NNN.json``, atomically; the message gives the path.
+srv ``~/discard_demo`` std_srvs/Trigger: drop the demonstration in progress.
+pub ``~/key_positions`` geometry_msgs/PoseArray (latched): the key poses of the current (or the
+                       last finished) demonstration.
+pub ``~/events``       std_msgs/String: one JSON object per service call (``event``, ``ok``,
+                       ``message``, ``demo``, ``key_positions``, ``stamp``), so that a bag of a
+                       teaching session holds the calls.
+sub ``/joint_states``  sensor_msgs/JointState; ``/<frame>/pose`` geometry_msgs/PoseStamped for each
+                       name in ``frames`` (best effort, like a camera).
+
+Decisions
+---------
+* The gripper state of a key position is ``closed`` when the finger width is below
+  ``gripper_open_width`` (a grasped drill keeps the fingers apart, but not fully open).
+* The task frames' poses of a demonstration are those at the last key position before the
+  gripper first closes: after that the object moves with the hand.
+* Nothing finished is ever lost: a finished demonstration is written to a temporary file,
+  synced and renamed; numbering continues after the highest existing file. The demonstration
+  in progress is journalled (atomically) after every key position to ``.in_progress.json``;
+  a recorder restarted after a crash restores it and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from kp_promp.demonstration import Demonstration, KeyPose, atomic_write_json
+from kp_promp.robot import BASE_FRAME, PandaModel
+from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
+                                 pose_from_msg, pose_to_msg, run_node)
+from kp_promp.transforms import Pose
+
+__all__ = ["PARAMETERS", "RecorderNode", "main"]
+
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "demo_dir": ("demos", "folder of the demonstration files (created if missing)"),
+    "file_prefix": ("demo_", "demonstration files are <prefix>NNN.json"),
+    "frames": (["drill"], "task frames recorded with each demonstration; pose topic /<frame>/pose"),
+    "joint_state_timeout": (0.5, "s: insert_here needs a joint state at most this old"),
+    "frame_timeout": (1.0, "s: insert_here needs task frame poses at most this old"),
+    "gripper_open_width": (0.075, "m: finger width below which the gripper counts as closed"),
+}
+JOURNAL = ".in_progress.json"
+
+
+class RecorderNode(Node):
+    """See the module docstring."""
+
+    def __init__(self):
+        super().__init__("kp_recorder")
+        declare_parameters(self, PARAMETERS)
+        self.demo_dir = Path(self.get_parameter("demo_dir").value).expanduser()
+        self.prefix = self.get_parameter("file_prefix").value
+        if not re.fullmatch(r"[A-Za-z0-9_.-]*", self.prefix):
+            raise ValueError(f"file_prefix: only letters, digits, '_', '-' and '.', got {self.prefix!r}")
+        self.frames = [f for f in self.get_parameter("frames").value if f]
+        for name in self.frames:
+            if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
+                raise ValueError(f"frames: {name!r} is not a valid frame name")
+        self.demo_dir.mkdir(parents=True, exist_ok=True)
+        self.robot = PandaModel()
+        self._log = ThrottledLog(self)
+        self._joint_state = None  # (ArmState, steady receive time)
+        self._frame_poses: dict[str, tuple[Pose, float]] = {}
+        self._demo: dict | None = None
+        self._demo_start = 0.0
+        self._key_pub = self.create_publisher(PoseArray, "~/key_positions", LATCHED)
+        self._event_pub = self.create_publisher(String, "~/events", RELIABLE)
+        self.create_subscription(JointState, "/joint_states", self._on_joint_state, RELIABLE)
+        for name in self.frames:
+            self.create_subscription(PoseStamped, f"/{name}/pose", lambda m, n=name: self._on_frame(n, m), SENSOR)
+        for name, handler in (("start_demo", self._start), ("insert_here", self._insert), ("finish_demo", self._finish),
+                              ("discard_demo", self._discard)):
+            self.create_service(Trigger, f"~/{name}", lambda request, response, h=handler, n=name:
+                                self._answer(n, h, response))
+        self._restore_journal()
+        self._publish_keys()
+        self.get_logger().info(f"recording to {self.demo_dir} (next: {self._next_path().name}), frames {self.frames}")
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    def _on_joint_state(self, message: JointState) -> None:
+        try:
+            self._joint_state = (arm_state(message), time.monotonic())
+        except ValueError as error:
+            self._log.warn("joint_state", f"ignored a joint state: {error}")
+
+    def _on_frame(self, name: str, message: PoseStamped) -> None:
+        try:
+            if message.header.frame_id not in ("", BASE_FRAME):
+                raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
+            self._frame_poses[name] = (pose_from_msg(message.pose, f"/{name}/pose"), time.monotonic())
+        except ValueError as error:
+            self._log.warn(f"frame_{name}", f"ignored a pose of {name}: {error}")
+
+    # -- services --------------------------------------------------------------------------
+
+    def _answer(self, name: str, handler, response: Trigger.Response) -> Trigger.Response:
+        """Run a handler; any refusal becomes an unsuccessful response, never an exception."""
+        before = self._demo
+        try:
+            response.message = handler()
+            response.success = True
+        except ValueError as error:
+            response.success, response.message = False, str(error)
+        except Exception as error:  # noqa: BLE001 - a service must answer whatever happens
+            self.get_logger().error(f"{name} failed: {error!r}")
+            response.success, response.message = False, f"internal error: {error!r}"
+        if response.success:  # (rclpy refuses two severities from one line)
+            self.get_logger().info(f"{name}: {response.message}")
+        else:
+            self.get_logger().warning(f"{name}: {response.message}")
+        demo = self._demo or before
+        event = {"event": name, "ok": response.success, "message": response.message,
+                 "demo": None if demo is None else demo["number"],
+                 "key_positions": 0 if demo is None else len(demo["keys"]),
+                 "stamp": self.get_clock().now().nanoseconds * 1e-9}
+        self._event_pub.publish(String(data=json.dumps(event)))
+        return response
+
+    def _start(self) -> str:
+        if self._demo is not None:
+            raise ValueError(f"demonstration {self._demo['number']} is in progress: finish or discard it first")
+        self._demo = {"number": self._next_number(), "keys": [], "frames": {}, "start_joint_positions": None}
+        self._demo_start = self.get_clock().now().nanoseconds * 1e-9
+        self._journal()
+        self._publish_keys()
+        return f"demonstration {self._demo['number']} started"
+
+    def _insert(self) -> str:
+        if self._demo is None:
+            raise ValueError("no demonstration in progress: call start_demo first")
+        state = self._fresh_joint_state()
+        frames = self._fresh_frames() if self._frames_open() else None
+        position, rotation = self.robot.forward_kinematics(state.q)
+        gripper = "closed" if state.finger_width < self.get_parameter("gripper_open_width").value else "open"
+        stamp = self.get_clock().now().nanoseconds * 1e-9 - self._demo_start
+        key = KeyPose(Pose.from_rotation(position, rotation), gripper, stamp)
+        self._demo["keys"].append(key)
+        if frames is not None:
+            self._demo["frames"] = frames
+        if self._demo["start_joint_positions"] is None:
+            self._demo["start_joint_positions"] = state.q.copy()
+        self._journal()
+        self._publish_keys()
+        p = np.round(position, 4).tolist()
+        return f"key position {len(self._demo['keys'])} at {p} m, gripper {gripper}"
+
+    def _finish(self) -> str:
+        if self._demo is None:
+            raise ValueError("no demonstration in progress: call start_demo first")
+        if len(self._demo["keys"]) < 2:
+            raise ValueError(f"a demonstration needs at least two key positions, this one has "
+                             f"{len(self._demo['keys'])}")
+        missing = [f for f in self.frames if f not in self._demo["frames"]]
+        if missing:
+            raise ValueError(f"no pose of {missing} was recorded with this demonstration")
+        demo = self._as_demonstration(self._demo)
+        path = self._path(self._demo["number"])
+        demo.save(path)
+        (self.demo_dir / JOURNAL).unlink(missing_ok=True)
+        self._demo = None
+        return f"wrote {path} ({len(demo.key_poses)} key positions)"
+
+    def _discard(self) -> str:
+        if self._demo is None:
+            raise ValueError("no demonstration in progress")
+        count = len(self._demo["keys"])
+        self._demo = None
+        (self.demo_dir / JOURNAL).unlink(missing_ok=True)
+        self._publish_keys()
+        return f"discarded the demonstration in progress ({count} key positions)"
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _fresh_joint_state(self):
+        if self._joint_state is None:
+            raise ValueError("no joint state received yet on /joint_states")
+        state, received = self._joint_state
+        age = time.monotonic() - received
+        if age > self.get_parameter("joint_state_timeout").value:
+            raise ValueError(f"the latest joint state is {age:.2f} s old (timeout "
+                             f"{self.get_parameter('joint_state_timeout').value} s): is the robot publishing?")
+        return state
+
+    def _frames_open(self) -> bool:
+        """Frame poses are taken until the gripper first closes (then the object is in hand)."""
+        return all(k.gripper == "open" for k in self._demo["keys"])
+
+    def _fresh_frames(self) -> dict[str, Pose]:
+        timeout = self.get_parameter("frame_timeout").value
+        frames = {}
+        for name in self.frames:
+            if name not in self._frame_poses:
+                raise ValueError(f"no pose of frame {name!r} received yet on /{name}/pose")
+            pose, received = self._frame_poses[name]
+            if time.monotonic() - received > timeout:
+                raise ValueError(f"the pose of {name!r} is {time.monotonic() - received:.2f} s old (timeout "
+                                 f"{timeout} s): is it visible?")
+            frames[name] = pose
+        return frames
+
+    def _as_demonstration(self, demo: dict) -> Demonstration:
+        return Demonstration(tuple(demo["keys"]), dict(demo["frames"]), np.zeros(0), demo["start_joint_positions"],
+                             BASE_FRAME, str(self._path(demo["number"])))
+
+    def _numbers(self) -> list[int]:
+        pattern = re.compile(re.escape(self.prefix) + r"(\d+)\.json")
+        return [int(m.group(1)) for p in self.demo_dir.iterdir() if (m := pattern.fullmatch(p.name))]
+
+    def _next_number(self) -> int:
+        return max(self._numbers(), default=0) + 1
+
+    def _path(self, number: int) -> Path:
+        return self.demo_dir / f"{self.prefix}{number:03d}.json"
+
+    def _next_path(self) -> Path:
+        return self._path(self._next_number() if self._demo is None else self._demo["number"])
+
+    def _journal(self) -> None:
+        """Journal the demonstration in progress (a partial document plus its number)."""
+        demo = self._demo
+        document = {"number": demo["number"], "start": self._demo_start,
+                    "key_positions": [{**k.pose.to_dict(), "gripper": k.gripper, "stamp": k.stamp}
+                                      for k in demo["keys"]],
+                    "frames": {n: p.to_dict() for n, p in demo["frames"].items()},
+                    "start_joint_positions": None if demo["start_joint_positions"] is None
+                    else demo["start_joint_positions"].tolist()}
+        atomic_write_json(self.demo_dir / JOURNAL, document)
+
+    def _restore_journal(self) -> None:
+        path = self.demo_dir / JOURNAL
+        if not path.exists():
+            return
+        try:
+            document = json.loads(path.read_text())
+            keys = [KeyPose(Pose.from_dict(k), k["gripper"], float(k["stamp"])) for k in document["key_positions"]]
+            start = document["start_joint_positions"]
+            self._demo = {"number": max(int(document["number"]), self._next_number()), "keys": keys,
+                          "frames": {n: Pose.from_dict(p) for n, p in document["frames"].items()},
+                          "start_joint_positions": None if start is None else np.asarray(start, dtype=float)}
+            self._demo_start = float(document["start"])
+            self.get_logger().warning(f"restored an unfinished demonstration ({len(keys)} key positions) from a "
+                                      "previous run: insert more, finish_demo or discard_demo")
+        except (ValueError, KeyError, TypeError) as error:
+            broken = path.with_suffix(".broken")
+            path.rename(broken)
+            self.get_logger().error(f"could not restore {path} ({error}); kept it as {broken}")
+
+    def _publish_keys(self) -> None:
+        message = PoseArray()
+        message.header.frame_id = BASE_FRAME
+        message.header.stamp = self.get_clock().now().to_msg()
+        if self._demo is not None:
+            message.poses = [pose_to_msg(k.pose) for k in self._demo["keys"]]
+        self._key_pub.publish(message)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(RecorderNode, "kp_recorder", argv)

@@ -1,0 +1,214 @@
+"""The kp_promp nodes as processes over real DDS: recorder, learner, controller.
+
+These tests publish joint states and poses from the test process (no simulator); the
+end-to-end runs with the MuJoCo bridge are in test_integration.py.
+"""
+
+import json
+import signal
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseArray, PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+from synthetic import demo_set
+
+from kp_promp.demonstration import Demonstration
+from kp_promp.model import KPModel, learn
+from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, PandaModel
+from kp_promp.ros import controller as controller_node
+from kp_promp.ros import learner as learner_node
+from kp_promp.ros import recorder as recorder_node
+from kp_promp.ros.common import LATCHED, RELIABLE
+
+DRILL = ([0.5, -0.3, 0.0], [0.0, 0.0, 0.19866933, 0.98006658])
+CONFIGURATIONS = [READY_CONFIGURATION + offset for offset in
+                  ([0, 0, 0, 0, 0, 0, 0], [-0.4, 0.3, 0, 0.2, 0, -0.1, 0], [-0.4, 0.45, 0, 0.3, 0, -0.2, 0],
+                   [0.6, 0.1, 0, 0.1, 0, 0, 0], [0.6, 0.25, 0, 0.15, 0, 0, 0])]
+FINGERS = [0.04, 0.04, 0.025, 0.025, 0.04]  # per finger: open, open, closed on the drill, ..., open
+
+
+class Publisher:
+    """Joint states and a drill pose from the test node, as a robot and a camera would."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.q, self.finger = READY_CONFIGURATION.copy(), 0.04
+        self.joint_pub = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
+        self.pose_pub = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
+        self.nan = False
+        self.timer = ros.node.create_timer(0.005, self.publish)
+
+    def publish(self):
+        message = JointState(name=list(JOINT_NAMES))
+        message.header.stamp = self.ros.node.get_clock().now().to_msg()
+        q = np.full(7, np.nan) if self.nan else self.q
+        message.position = [*map(float, q), self.finger, self.finger]
+        message.velocity = [0.0] * 9
+        self.joint_pub.publish(message)
+        pose = PoseStamped()
+        pose.header.frame_id = "panda_link0"
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = DRILL[0]
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = DRILL[1]
+        self.pose_pub.publish(pose)
+
+    def wait_for_subscriber(self):
+        assert self.ros.spin_until(lambda: self.joint_pub.get_subscription_count() > 0
+                                   and self.pose_pub.get_subscription_count() > 0, 20.0)
+
+
+def call(ros, name):
+    return ros.call(Trigger, f"/kp_recorder/{name}")
+
+
+def teach(ros, publisher, configurations=CONFIGURATIONS, fingers=FINGERS):
+    assert call(ros, "start_demo").success
+    for q, finger in zip(configurations, fingers):
+        publisher.q, publisher.finger = q, finger
+        ros.spin_for(0.1)  # a few joint states at the new configuration
+        response = call(ros, "insert_here")
+        assert response.success, response.message
+    return call(ros, "finish_demo")
+
+
+def test_recorder_session_writes_the_demonstration(ros, launch, tmp_path):
+    recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path}")
+    events, keys = [], []
+    ros.node.create_subscription(String, "/kp_recorder/events", lambda m: events.append(json.loads(m.data)), RELIABLE)
+    ros.node.create_subscription(PoseArray, "/kp_recorder/key_positions", keys.append, LATCHED)
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    # wrong order: nothing to insert into or finish
+    assert "call start_demo first" in call(ros, "insert_here").message
+    assert not call(ros, "finish_demo").success
+    finished = teach(ros, publisher)
+    assert finished.success and "demo_001.json" in finished.message
+    demo = Demonstration.load(tmp_path / "demo_001.json")
+    robot = PandaModel()
+    for k, (q, key) in enumerate(zip(CONFIGURATIONS, demo.key_poses)):
+        position, rotation = robot.forward_kinematics(q)
+        np.testing.assert_allclose(key.pose.position, position, atol=1e-9, err_msg=f"key {k}")
+        np.testing.assert_allclose(key.pose.rotation, rotation, atol=1e-9)
+    assert demo.gripper == ("open", "open", "closed", "closed", "open")
+    np.testing.assert_allclose(demo.frames["drill"].position, DRILL[0])
+    np.testing.assert_allclose(demo.start_joint_positions, CONFIGURATIONS[0])
+    assert ros.spin_until(lambda: len(events) >= 9 and keys and len(keys[-1].poses) == 5)
+    assert [e["event"] for e in events[:3]] == ["insert_here", "finish_demo", "start_demo"]
+    assert events[0]["ok"] is False and events[-1] == {**events[-1], "event": "finish_demo", "ok": True, "demo": 1}
+    # start twice is refused with a message, a second demonstration gets the next number
+    assert call(ros, "start_demo").success
+    assert "in progress" in call(ros, "start_demo").message
+    assert call(ros, "discard_demo").success
+    assert recorder.alive()
+
+
+def test_recorder_refuses_without_fresh_joint_states_and_survives_garbage(ros, launch, tmp_path):
+    recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path}", "-p", "joint_state_timeout:=0.2")
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    assert call(ros, "start_demo").success
+    publisher.nan = True
+    ros.spin_for(0.5)  # only NaN joint states: ignored, the last good one gets old
+    response = call(ros, "insert_here")
+    assert not response.success and "old" in response.message
+    broken = JointState(name=["panda_joint1"], position=[0.0, 1.0])
+    ros.node.create_publisher(JointState, "/joint_states", RELIABLE).publish(broken)
+    publisher.nan = False
+    ros.spin_for(0.2)
+    assert call(ros, "insert_here").success
+    assert "ignored a joint state" in recorder.output()
+    assert recorder.alive()
+
+
+def test_killed_recorder_loses_no_finished_demonstration(ros, launch, tmp_path):
+    tmp_path = tmp_path / "demos"  # (the launch fixture's logs stay outside)
+    recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path}")
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    assert teach(ros, publisher).success
+    assert call(ros, "start_demo").success
+    for q in CONFIGURATIONS[:2]:
+        publisher.q = q
+        ros.spin_for(0.1)
+        assert call(ros, "insert_here").success
+    recorder.stop(signal.SIGKILL)
+    first = (tmp_path / "demo_001.json").read_bytes()
+    keys = []
+    ros.node.create_subscription(PoseArray, "/kp_recorder/key_positions", keys.append, LATCHED)
+    restarted = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path}")
+    assert ros.spin_until(lambda: "restored an unfinished demonstration (2 key positions)" in restarted.output(), 20)
+    # the killed process's endpoints linger in discovery: wait until the new one is matched
+    # (its latched key positions arrive) before calling its services
+    assert ros.spin_until(lambda: any(len(k.poses) == 2 for k in keys), 20)
+    for q, finger in zip(CONFIGURATIONS[2:], FINGERS[2:]):
+        publisher.q, publisher.finger = q, finger
+        ros.spin_for(0.1)
+        assert call(ros, "insert_here").success
+    finished = call(ros, "finish_demo")
+    assert finished.success and "demo_002.json" in finished.message
+    assert (tmp_path / "demo_001.json").read_bytes() == first
+    assert len(Demonstration.load(tmp_path / "demo_002.json").key_poses) == 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo_001.json", "demo_002.json"]
+
+
+def test_learner_publishes_the_model_the_cli_learns(ros, launch, tmp_path):
+    for k, demo in enumerate(demo_set(5, 6)):
+        demo.save(tmp_path / f"demo_{k + 1:03d}.json")
+    models = []
+    ros.node.create_subscription(String, "/kp_learner/model", models.append, LATCHED)
+    learner = launch("kp_learner", "--ros-args", "-p", f"demo_dir:={tmp_path}")
+    response = ros.call(Trigger, "/kp_learner/learn")
+    assert response.success, response.message
+    assert ros.spin_until(lambda: models, 20)
+    from kp_promp.demonstration import load_demonstrations
+    expected = learn(load_demonstrations(sorted(tmp_path.glob("demo_*.json"))), 0.15, 2.0, frames=["drill"])
+    published = KPModel.from_json(models[-1].data)
+    assert published.to_document() == expected.to_document()
+    # an invalid demonstration: refused with the file and field, nothing new published
+    broken = json.loads((tmp_path / "demo_002.json").read_text())
+    broken["key_positions"][1]["orientation"] = [0, 0, 0, 3]
+    (tmp_path / "demo_002.json").write_text(json.dumps(broken))
+    count = len(models)
+    response = ros.call(Trigger, "/kp_learner/learn")
+    assert not response.success
+    assert "demo_002.json" in response.message and "key_positions[1].orientation" in response.message
+    ros.spin_for(0.3)
+    assert len(models) == count
+    assert learner.alive()
+
+
+def test_controller_refuses_garbage_and_keeps_running(ros, launch):
+    controller = launch("kp_controller")
+    model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
+    commands = []
+    ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    assert "no model" in ros.call(Trigger, "/kp_controller/start").message
+    model_pub.publish(String(data="{not json"))
+    assert ros.spin_until(lambda: "ignored a model" in controller.output(), 10)
+    model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
+    assert ros.spin_until(lambda: "model received" in controller.output(), 10)
+    assert ros.call(Trigger, "/kp_controller/start").success
+    assert ros.spin_until(lambda: len(commands) > 20, 10)
+    torques = np.array([c.data for c in commands])
+    assert np.all(np.isfinite(torques)) and np.all(np.abs(torques) <= [87] * 4 + [12] * 3)
+    publisher.nan = True  # NaN joint states: ignored, and the run stops once they are stale
+    assert ros.spin_until(lambda: "stopped commanding" in controller.output(), 10)
+    count = len(commands)
+    ros.spin_for(0.3)
+    assert len(commands) == count
+    assert "ignored a joint state" in controller.output()
+    assert controller.alive()
+
+
+@pytest.mark.parametrize("module, name", [(recorder_node, "kp_recorder"), (learner_node, "kp_learner"),
+                                          (controller_node, "kp_controller")])
+def test_config_yaml_holds_the_code_defaults(module, name):
+    from pathlib import Path
+    document = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / f"{name}.yaml").read_text())
+    assert document[name]["ros__parameters"] == {k: v for k, (v, _) in module.PARAMETERS.items()}
