@@ -221,10 +221,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_frames(plot_model)
     plot_model.add_argument("-o", "--output", default="model.png")
     plot_model.set_defaults(run=cmd_plot)
+    sub.add_parser("bringup", help="start the sim and the nodes as processes (kp-promp bringup --help)")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["bringup"]:  # an application with its own options, not part of the core
+        from kp_promp.ros.bringup import main as bringup
+        return bringup(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     run: Callable[[argparse.Namespace], dict | None] = args.run

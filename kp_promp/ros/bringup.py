@@ -1,0 +1,163 @@
+"""``kp-promp bringup``: the sim and the nodes as processes, without ``ros2 launch``.
+
+Starts ``sim_bridge``, ``kp_recorder``, ``kp_learner`` and ``kp_controller`` (and with
+``--record`` an ``mcap_recorder``), each with its YAML defaults from ``config/`` plus the
+overrides given here, prefixes their output with their name, and stops them all on
+SIGINT/SIGTERM or when one of them dies. ``launch/kp_promp.launch.py`` starts the same
+set on a full ROS 2 install.
+
+The executables are looked up next to the running script (``.venv/bin`` or a colcon
+install's ``lib/kp_promp``), then on ``PATH``. Children inherit the environment whole:
+the ROS wheels re-execute Python with their library path.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Sequence
+
+__all__ = ["NodeSpec", "Supervisor", "bringup_specs", "config_file", "find_executable", "main"]
+
+
+def find_executable(name: str) -> str:
+    """The console script ``name`` next to this one, or on PATH."""
+    for directory in (Path(sys.argv[0]).resolve().parent, Path(sys.executable).parent):
+        candidate = directory / name
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return str(candidate)
+    found = shutil.which(name)
+    if found is None:
+        raise FileNotFoundError(f"executable {name!r} not found next to {sys.argv[0]} or on PATH")
+    return found
+
+
+def config_file(name: str) -> Path | None:
+    """``config/<name>.yaml`` of the source tree or of the installed share folder."""
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / "config" / f"{name}.yaml"]
+    candidates += [Path(prefix) / "share" / "kp_promp" / "config" / f"{name}.yaml"
+                   for prefix in (sys.prefix, *os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)) if prefix]
+    return next((c for c in candidates if c.is_file()), None)
+
+
+@dataclass
+class NodeSpec:
+    """One process: an executable, its parameters (``name:=value``) and extra arguments."""
+
+    executable: str
+    parameters: dict[str, object] = field(default_factory=dict)
+    arguments: list[str] = field(default_factory=list)
+
+    def command(self) -> list[str]:
+        command = [find_executable(self.executable), *self.arguments, "--ros-args"]
+        defaults = config_file(self.executable)
+        if defaults is not None:
+            command += ["--params-file", str(defaults)]
+        for key, value in self.parameters.items():
+            text = str(value).lower() if isinstance(value, bool) else str(value)
+            command += ["-p", f"{key}:={text}"]
+        return command
+
+
+class Supervisor:
+    """Starts processes, forwards their output, stops them together."""
+
+    def __init__(self, output: IO[str] | None = sys.stdout, log_dir: Path | None = None):
+        self.output, self.log_dir = output, log_dir
+        self.processes: dict[str, subprocess.Popen] = {}
+        self._threads: list[threading.Thread] = []
+
+    def start(self, name: str, spec: NodeSpec) -> subprocess.Popen:
+        process = subprocess.Popen(spec.command(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                   env=dict(os.environ), start_new_session=True, bufsize=1)
+        self.processes[name] = process
+        log = None if self.log_dir is None else open(Path(self.log_dir) / f"{name}.log", "w", encoding="utf-8")
+        thread = threading.Thread(target=self._forward, args=(name, process, log), daemon=True)
+        thread.start()
+        self._threads.append(thread)
+        return process
+
+    def _forward(self, name: str, process: subprocess.Popen, log: IO[str] | None) -> None:
+        for line in process.stdout:
+            if self.output is not None:
+                self.output.write(f"[{name}] {line}")
+                self.output.flush()
+            if log is not None:
+                log.write(line)
+                log.flush()
+        if log is not None:
+            log.close()
+
+    def dead(self) -> list[str]:
+        """Names of the processes that have exited."""
+        return [name for name, p in self.processes.items() if p.poll() is not None]
+
+    def stop(self, name: str | None = None, timeout: float = 10.0) -> dict[str, int]:
+        """SIGINT, then SIGKILL after ``timeout``; returns the exit codes."""
+        names = list(self.processes) if name is None else [name]
+        for n in reversed(names):
+            if self.processes[n].poll() is None:
+                self.processes[n].send_signal(signal.SIGINT)
+        codes = {}
+        for n in names:
+            process = self.processes[n]
+            try:
+                codes[n] = process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                codes[n] = process.wait(5)
+        for thread in self._threads:
+            thread.join(1.0)
+        return codes
+
+    def __enter__(self) -> Supervisor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0, demo_dir: str = "demos",
+                  record: str | None = None, payload_mass: float = 1.0) -> dict[str, NodeSpec]:
+    """The standard set: sim, recorder, learner, controller (and a bag recorder)."""
+    specs = {
+        "sim_bridge": NodeSpec("sim_bridge", {"mode": mode, "scenario": scenario, "seed": seed}),
+        "kp_recorder": NodeSpec("kp_recorder", {"demo_dir": demo_dir}),
+        "kp_learner": NodeSpec("kp_learner", {"demo_dir": demo_dir}),
+        "kp_controller": NodeSpec("kp_controller", {"payload_mass": payload_mass}),
+    }
+    if record:
+        specs["mcap_recorder"] = NodeSpec("mcap_recorder", {"output": record})
+    return specs
+
+
+def main(argv: Sequence[str]) -> int:
+    import argparse
+    parser = argparse.ArgumentParser(prog="kp-promp bringup", description=__doc__.splitlines()[0])
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="realtime")
+    parser.add_argument("--scenario", default="demo1")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--demo-dir", default="demos")
+    parser.add_argument("--record", help="record every topic to this .mcap file (or folder)")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with Supervisor() as supervisor:
+        for name, spec in bringup_specs(args.mode, args.scenario, args.seed, args.demo_dir, args.record).items():
+            supervisor.start(name, spec)
+        while not stop.is_set():
+            dead = supervisor.dead()
+            if dead:
+                print(f"kp-promp bringup: {', '.join(dead)} exited; stopping the others", file=sys.stderr)
+                return 1
+            time.sleep(0.2)
+    return 0
