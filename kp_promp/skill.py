@@ -26,7 +26,7 @@ the start velocity of ``w``), and that observation is kept when the frames move.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Mapping, Protocol, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,15 +34,53 @@ from numpy.typing import NDArray
 from kp_promp import quaternion as quat
 from kp_promp.controller import TrackingCommand, TrajectoryTracker
 from kp_promp.distribution import Gaussian
-from kp_promp.model import KPModel
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.robot import PandaLimits, PandaModel, READY_CONFIGURATION, panda_limits
 from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
 from kp_promp.transforms import Pose
 
-__all__ = ["ControllerGains", "GripperEvent", "SkillController", "StepResult"]
+__all__ = ["ControllerGains", "GripperEvent", "SkillBasis", "SkillController", "SkillModel", "StepResult"]
 
 GRAVITY = 9.81
+
+
+class SkillBasis(Protocol):
+    """What the controller needs of a basis: :class:`kp_promp.basis.OptimalBasis` has it.
+
+    ``knots`` (K,) are the times of the skill's events (the key positions), ``durations``
+    their differences and ``duration`` the total; ``rows_at(t)`` gives the position,
+    velocity and acceleration rows (3, B) of one DoF and ``expand`` makes them 3-D.
+    """
+
+    n_dof: int
+    knots: NDArray
+    durations: NDArray
+
+    @property
+    def duration(self) -> float: ...
+
+    def rows_at(self, t: float) -> NDArray: ...
+
+    def expand(self, rows: NDArray) -> NDArray: ...
+
+
+class SkillModel(Protocol):
+    """What the controller needs of a skill: :class:`kp_promp.model.KPModel` has it.
+
+    ``gripper`` is the state to be in at each knot, ``timing.rest_knots`` the knots where
+    the trajectory stops; the weight distribution (over the basis weights, base frame) and
+    the orientation Gaussians (one per knot) are fused for the given frame poses.
+    """
+
+    basis: SkillBasis
+    gripper: tuple[str, ...]
+    timing: object
+    n_key_positions: int
+
+    def weight_distribution(self, poses: Mapping[str, Pose], context=None) -> Gaussian: ...
+
+    def key_orientations(self, poses: Mapping[str, Pose], context=None,
+                         initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]: ...
 
 
 @dataclass(frozen=True)
@@ -114,7 +152,8 @@ class SkillController:
 
     Parameters
     ----------
-    model : KPModel
+    model : SkillModel
+        A :class:`KPModel`, or any skill with the same interface (the ProMP baseline).
     gains : ControllerGains
     robot : PandaModel, optional
     limits : PandaLimits, optional
@@ -122,7 +161,7 @@ class SkillController:
         Control period (s), used for the safety bounds and the torque rate limit.
     """
 
-    def __init__(self, model: KPModel, gains: ControllerGains = ControllerGains(), robot: PandaModel | None = None,
+    def __init__(self, model: SkillModel, gains: ControllerGains = ControllerGains(), robot: PandaModel | None = None,
                  limits: PandaLimits | None = None, dt: float = 0.001):
         self.model, self.gains, self.dt = model, gains, dt
         self.robot = robot or PandaModel()
