@@ -1,0 +1,13 @@
+"""MuJoCo simulation of the Panda, the drill, the boxes and the pusher, as a ROS 2 node.
+
+:class:`sim_bridge.sim.PandaScene` is the physics without ROS, :mod:`sim_bridge.node` the
+``sim_bridge`` node, :mod:`sim_bridge.teacher` the scripted kinesthetic teacher, and
+:mod:`sim_bridge.scenarios` the scene's constants (drill frame, grasp, boxes, presets).
+"""
+
+import os
+
+# MuJoCo picks its OpenGL backend once, when first imported: without a display, render
+# offscreen with OSMesa (set MUJOCO_GL yourself to choose another backend).
+if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    os.environ.setdefault("MUJOCO_GL", "osmesa")

@@ -1,0 +1,358 @@
+"""``PandaScene``: the physics of the scene as a plain Python object, without ROS.
+
+The node (:mod:`sim_bridge.node`) is a thin layer over this class, and tests and the
+user-study simulation drive it directly::
+
+    scene = PandaScene("demo3", seed=1)
+    for _ in range(1000):                     # one second at 1 kHz
+        state = scene.step(np.zeros(7))       # torques, gravity excluded
+    scene.gripper(True)                       # grasp with the force limit
+
+Conventions: joint vectors of length 9 follow :data:`kp_promp.robot.JOINT_NAMES` (7 arm
+joints, then the two fingers); commands are the 7 arm torques (Nm) *without* gravity,
+which the sim compensates as the Panda's controller does; poses are in ``panda_link0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kp_promp.robot import ARM_JOINTS, BASE_FRAME, EE_FRAME, JOINT_NAMES, TORQUE_LIMITS
+from kp_promp.validation import finite_array
+from sim_bridge.camera import CameraConfig, DrillCamera, DrillMeasurement
+from sim_bridge.geometry import Pose, mj_quat, ros_quat
+from sim_bridge.model import FINGER_OPEN_WIDTH, JOINT_DAMPING, build_model
+from sim_bridge.scenarios import (BOXES, DRILL_HEIGHT, PUSHER_PARK, TABLE_TOP, PushPath, Scenario, box_frame_point,
+                                  make_scenario)
+
+__all__ = ["DrillStatus", "PandaScene", "SimState"]
+
+#: Frames in which a hand wrench may be given: the base's axes, or the TCP's own.
+WRENCH_FRAMES = (BASE_FRAME, EE_FRAME)
+_TOPPLE_TILT = np.deg2rad(45.0)
+
+
+@dataclass(frozen=True, eq=False)
+class SimState:
+    """The robot's state at sim ``time`` (s), arrays (9,) in :data:`JOINT_NAMES` order.
+
+    ``effort`` is the torque (Nm) or force (N) of each joint's motor, gravity
+    compensation included, as the Panda's joint torque sensors report it.
+    """
+
+    time: float
+    position: NDArray
+    velocity: NDArray
+    effort: NDArray
+
+
+@dataclass(frozen=True, eq=False)
+class DrillStatus:
+    """Where the drill is, for scoring a pick and a place.
+
+    Attributes
+    ----------
+    pose : Pose
+        True pose of the drill frame.
+    held : bool
+        Touching both fingers.
+    box : str or None
+        Name of the box the drill rests in (centre of mass over the box floor, lower
+        than the drill is tall above it, not touching the fingers), else None.
+    tilt : float
+        Angle between the drill's z axis and the vertical (rad).
+    toppled : bool
+        Tilted by more than 45 degrees.
+    off_table : bool
+        Centre of mass below the table top: it fell off the table.
+    touching : frozenset of str
+        Bodies in contact with the drill.
+    """
+
+    pose: Pose
+    held: bool
+    box: str | None
+    tilt: float
+    toppled: bool
+    off_table: bool
+    touching: frozenset[str]
+
+
+class PandaScene:
+    """The Panda, the table, the boxes, the drill and the pusher in MuJoCo.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        Preset name (see :data:`sim_bridge.scenarios.SCENARIO_NAMES`) or a scenario.
+    seed : int
+        Seeds every random element (camera noise and drop-outs, the ``random`` layout).
+    control_period : float
+        Duration (s) of one :meth:`step`.
+    substeps : int
+        Physics steps per control period.
+    grasp_force : float
+        Force limit (N) with which the fingers squeeze (Franka's hand: up to 70 N).
+    gripper_speed : float
+        Speed (m/s) at which the opening width changes.
+    camera : CameraConfig, optional
+        Model of the wrist camera's drill pose estimates.
+    brake_damping : float
+        Joint damping (Nm s/rad) while the brakes are engaged.
+    joint_friction : bool
+        Model the arm joints' Coulomb friction (:data:`sim_bridge.model.JOINT_FRICTION`).
+    """
+
+    def __init__(self, scenario: str | Scenario = "demo1", seed: int = 0, control_period: float = 0.001,
+                 substeps: int = 1, grasp_force: float = 30.0, gripper_speed: float = 0.1,
+                 camera: CameraConfig | None = None, brake_damping: float = 500.0, joint_friction: bool = True):
+        if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
+            raise ValueError(f"substeps: expected a positive integer, got {substeps!r}")
+        ranges = {"control_period": (control_period, 1e-4, 0.02), "grasp_force": (grasp_force, 1.0, 140.0),
+                  "gripper_speed": (gripper_speed, 0.001, 0.5), "brake_damping": (brake_damping, 1.0, 1e5)}
+        for name, (value, low, high) in ranges.items():
+            if not (np.isfinite(value) and low <= value <= high):
+                raise ValueError(f"{name}: expected {low}..{high}, got {value!r}")
+        self.control_period = float(control_period)
+        self.substeps = int(substeps)
+        self.model = build_model(self.control_period / self.substeps)
+        if not joint_friction:
+            self.model.dof_frictionloss[:] = 0.0
+        self.data = mujoco.MjData(self.model)
+        self.camera_config = camera or CameraConfig()
+        self.grasp_force = float(grasp_force)
+        self.gripper_speed = float(gripper_speed)
+        self.brake_damping = float(brake_damping)
+        self._index_model()
+        self.seed = _seed(seed)
+        self.scenario = make_scenario(scenario, self.seed)
+        self.reset()
+
+    # ------------------------------------------------------------------ setup
+    def _index_model(self) -> None:
+        model = self.model
+        joints = [model.joint(name) for name in JOINT_NAMES]
+        self._qpos = _as_slice([j.qposadr[0] for j in joints])
+        self._dof = _as_slice([j.dofadr[0] for j in joints])
+        self._arm_dof = np.array([j.dofadr[0] for j in joints[:len(ARM_JOINTS)]])
+        self._arm_actuators = np.array([model.actuator(f"{name}_motor").id for name in ARM_JOINTS])
+        self._gripper_actuator = model.actuator("gripper").id
+        drill_joint = model.joint("drill_free")
+        self._drill_qpos = drill_joint.qposadr[0]
+        self._drill_dof = drill_joint.dofadr[0]
+        self._drill_body = model.body("drill").id
+        self._hand_body = model.body("panda_hand").id
+        self._tcp_body = model.body(EE_FRAME).id
+        self._pusher_mocap = model.body("pusher").mocapid[0]
+        self._finger_bodies = {model.body("panda_leftfinger").id, model.body("panda_rightfinger").id}
+
+    def reset(self, scenario: str | Scenario | None = None, seed: int | None = None) -> SimState:
+        """Start over: arm at the scenario's start configuration, hand open, drill in place.
+
+        ``None`` keeps the current scenario (or seed). Returns the initial state.
+        """
+        self.seed = self.seed if seed is None else _seed(seed)
+        self.scenario = make_scenario(self.scenario if scenario is None else scenario, self.seed)
+        model, data = self.model, self.data
+        mujoco.mj_resetData(model, data)
+        data.qpos[self._qpos] = np.concatenate([self.scenario.start_configuration, [FINGER_OPEN_WIDTH / 2] * 2])
+        self._set_free_pose(self.scenario.drill)
+        self.gripper(False)
+        data.ctrl[self._gripper_actuator] = FINGER_OPEN_WIDTH
+        self._push = self.scenario.push
+        data.mocap_pos[self._pusher_mocap] = PUSHER_PARK if self._push is None else self._push.position(0.0)
+        self._hand_force = np.zeros(3)
+        self._hand_torque = np.zeros(3)
+        self._wrench_active = False
+        self._torque = np.zeros(7)
+        self.brake(False)
+        self.camera = DrillCamera(self.camera_config, np.random.default_rng((self.seed, 1)))
+        mujoco.mj_forward(model, data)
+        return self.state()
+
+    def _set_free_pose(self, pose: Pose) -> None:
+        address = self._drill_qpos
+        self.data.qpos[address:address + 3] = pose.position
+        self.data.qpos[address + 3:address + 7] = mj_quat(pose.quaternion)
+        self.data.qvel[self._drill_dof:self._drill_dof + 6] = 0.0
+
+    # ------------------------------------------------------------------ inputs
+    def step(self, torque: ArrayLike | None = None) -> SimState:
+        """Advance one control period with the arm torques ``torque`` (7,) in Nm, gravity excluded.
+
+        ``None`` means zero torque. Torques are saturated at the Panda's limits; while
+        the brakes are engaged the command is ignored. Raises ``ValueError`` for a wrong
+        shape or a non-finite value (nothing is applied then).
+        """
+        if torque is None:
+            self._torque = np.zeros(7)
+        else:
+            torque = np.asarray(torque, dtype=float)
+            if torque.shape != (7,) or not np.isfinite(torque).all():
+                finite_array(torque, "torque", shape=(7,))  # raises with the reason
+            self._torque = np.minimum(np.maximum(torque, -TORQUE_LIMITS), TORQUE_LIMITS)
+        data = self.data
+        data.ctrl[self._arm_actuators] = 0.0 if self.braked else self._torque
+        self._update_gripper()
+        if self._wrench_active:
+            self._apply_hand_wrench()
+        if self._push is not None:
+            data.mocap_pos[self._pusher_mocap] = self._push.position(data.time + self.control_period)
+        mujoco.mj_step(self.model, data, nstep=self.substeps)
+        if self.camera.due(data.time):
+            self.camera.update(data.time, self.drill_pose(), data.xipos[self._drill_body].copy(),
+                               data.xpos[self._hand_body].copy(), data.xmat[self._hand_body].reshape(3, 3).copy())
+        return self.state()
+
+    def gripper(self, grasp: bool) -> None:
+        """Close with the grasp force limit (``True``), or open fully (``False``).
+
+        The fingers move at ``gripper_speed`` over the following steps; closing on an
+        object stops there and squeezes it with ``grasp_force``.
+        """
+        self._grasping = bool(grasp)
+        self._width_target = 0.0 if self._grasping else FINGER_OPEN_WIDTH
+        self.model.actuator_forcerange[self._gripper_actuator] = [-self.grasp_force, self.grasp_force]
+
+    def _update_gripper(self) -> None:
+        # ramp the servo's set point at the gripper's speed, as the hand's motor does
+        ctrl = self.data.ctrl[self._gripper_actuator]
+        change = float(np.clip(self._width_target - ctrl, -self.gripper_speed * self.control_period,
+                               self.gripper_speed * self.control_period))
+        self.data.ctrl[self._gripper_actuator] = ctrl + change
+
+    def set_hand_wrench(self, force: ArrayLike, torque: ArrayLike = (0.0, 0.0, 0.0),
+                        frame: str = BASE_FRAME) -> None:
+        """Push at the TCP with ``force`` (3,) N and ``torque`` (3,) Nm, held until changed.
+
+        The wrench acts at the origin of ``panda_hand_tcp`` on the hand, as a person's
+        hand on the gripper. ``frame`` gives the axes of the vectors: ``panda_link0``
+        (the base's) or ``panda_hand_tcp`` (the TCP's own, at the time of the call).
+        """
+        force = finite_array(force, "force", shape=(3,))
+        torque = finite_array(torque, "torque", shape=(3,))
+        if frame not in WRENCH_FRAMES:
+            raise ValueError(f"frame: expected one of {WRENCH_FRAMES}, got {frame!r}")
+        if frame == EE_FRAME:
+            rotation = self.data.xmat[self._tcp_body].reshape(3, 3)
+            force, torque = rotation @ force, rotation @ torque
+        self._hand_force, self._hand_torque = force, torque
+        self._apply_hand_wrench()
+        self._wrench_active = bool(force.any() or torque.any())  # a zero wrench is applied once, then skipped
+
+    def _apply_hand_wrench(self) -> None:
+        # MuJoCo applies xfrc_applied at the body's centre of mass: move the torque there
+        (lx, ly, lz) = self.data.xpos[self._tcp_body] - self.data.xipos[self._hand_body]
+        fx, fy, fz = self._hand_force
+        moment = (ly * fz - lz * fy, lz * fx - lx * fz, lx * fy - ly * fx)
+        self.data.xfrc_applied[self._hand_body, :3] = self._hand_force
+        self.data.xfrc_applied[self._hand_body, 3:] = self._hand_torque + moment
+
+    def set_push(self, path: PushPath | None) -> None:
+        """Follow ``path`` with the pusher (times in sim time), or park it with ``None``."""
+        self._push = path
+        if path is None:
+            self.data.mocap_pos[self._pusher_mocap] = PUSHER_PARK
+
+    def brake(self, engaged: bool) -> None:
+        """Engage the brakes (commands ignored, strong joint damping) or release them."""
+        self.braked = bool(engaged)
+        self.model.dof_damping[self._arm_dof] = self.brake_damping if self.braked else JOINT_DAMPING
+
+    def set_drill_pose(self, pose: Pose) -> None:
+        """Put the drill at ``pose`` at rest (for tests and scripted scenes)."""
+        self._set_free_pose(pose)
+        mujoco.mj_forward(self.model, self.data)
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def state(self) -> SimState:
+        data = self.data
+        effort = data.qfrc_actuator[self._dof] + data.qfrc_gravcomp[self._dof]
+        return SimState(float(data.time), data.qpos[self._qpos].copy(), data.qvel[self._dof].copy(), effort)
+
+    @property
+    def applied_torque(self) -> NDArray:
+        """The last commanded arm torques after saturation (7,), zero while braked."""
+        return np.zeros(7) if self.braked else self._torque.copy()
+
+    @property
+    def gripper_width(self) -> float:
+        """Opening width (m): the sum of the two finger joints."""
+        return float(self.data.qpos[self._qpos][7:].sum())
+
+    @property
+    def grasping(self) -> bool:
+        return self._grasping
+
+    def tcp_pose(self) -> Pose:
+        """True pose of ``panda_hand_tcp``."""
+        return Pose(self.data.xpos[self._tcp_body].copy(), ros_quat(self.data.xquat[self._tcp_body]))
+
+    def tcp_velocity(self) -> NDArray:
+        """Linear (3,) then angular (3,) velocity of the TCP in the base's axes."""
+        velocity = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self._tcp_body, velocity, 0)
+        return np.concatenate([velocity[3:], velocity[:3]])
+
+    def drill_pose(self) -> Pose:
+        """True pose of the drill frame."""
+        return Pose(self.data.xpos[self._drill_body].copy(), ros_quat(self.data.xquat[self._drill_body]))
+
+    def camera_measurements(self) -> list[DrillMeasurement]:
+        """The wrist camera's drill estimates delivered since the last call (see :mod:`camera`)."""
+        return self.camera.take()
+
+    def pusher_position(self) -> NDArray:
+        return self.data.mocap_pos[self._pusher_mocap].copy()
+
+    def drill_status(self) -> DrillStatus:
+        """Contacts and placement of the drill (see :class:`DrillStatus`)."""
+        touching, fingers = self._drill_contacts()
+        pose = self.drill_pose()
+        tilt = float(np.arccos(np.clip(pose.rotation()[2, 2], -1.0, 1.0)))
+        com = self.data.xipos[self._drill_body]
+        return DrillStatus(pose=pose, held=len(fingers) == 2, box=None if fingers else self._box_of(com),
+                           tilt=tilt, toppled=bool(tilt > _TOPPLE_TILT), off_table=bool(com[2] < TABLE_TOP),
+                           touching=frozenset(touching))
+
+    def _drill_contacts(self) -> tuple[set[str], set[int]]:
+        model, data = self.model, self.data
+        touching, fingers = set(), set()
+        for geom1, geom2 in zip(data.contact.geom1[:data.ncon], data.contact.geom2[:data.ncon]):
+            bodies = (model.geom_bodyid[geom1], model.geom_bodyid[geom2])
+            if self._drill_body not in bodies:
+                continue
+            other = bodies[1] if bodies[0] == self._drill_body else bodies[0]
+            touching.add(model.body(other).name if other else "table")  # the world's only colliding geom
+            if other in self._finger_bodies:
+                fingers.add(int(other))
+        return touching, fingers
+
+    @staticmethod
+    def _box_of(com: NDArray) -> str | None:
+        for name, box in BOXES.items():
+            local = box_frame_point(box, com)
+            if np.all(np.abs(local[:2]) <= box.inner_half) and 0.0 <= local[2] <= DRILL_HEIGHT:
+                return name
+        return None
+
+
+def _as_slice(indices: list[int]) -> slice | NDArray:
+    """Contiguous indices as a slice (cheap views), others as an index array."""
+    if indices == list(range(indices[0], indices[0] + len(indices))):
+        return slice(indices[0], indices[0] + len(indices))
+    return np.array(indices)
+
+
+def _seed(seed) -> int:
+    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0):
+        raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    return int(seed)
