@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from kp_promp import quaternion as quat
 from kp_promp.validation import finite_array
 
-__all__ = ["Pose", "QUATERNION_NORM_TOLERANCE", "unit_quaternion"]
+__all__ = ["Pose", "QUATERNION_NORM_TOLERANCE", "interpolate", "unit_quaternion"]
 
 #: A quaternion whose norm is further than this from 1 is refused, not normalised.
 QUATERNION_NORM_TOLERANCE = 1e-3
@@ -28,16 +28,21 @@ def unit_quaternion(value: ArrayLike, name: str = "orientation") -> NDArray:
     return q if abs(norm - 1.0) <= 1e-12 else q / norm
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Pose:
     """A rigid transform: ``position`` (3,) and unit quaternion ``orientation`` (4,).
 
     As a frame's pose in a parent frame, it maps coordinates in the frame to the parent:
-    ``p_parent = R p_frame + position``.
+    ``p_parent = R p_frame + position``. The constructor only converts to float arrays;
+    :meth:`create` also validates (finite, unit quaternion) and is what reads input.
     """
 
     position: NDArray
     orientation: NDArray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", np.asarray(self.position, dtype=float).reshape(3))
+        object.__setattr__(self, "orientation", np.asarray(self.orientation, dtype=float).reshape(4))
 
     @classmethod
     def create(cls, position: ArrayLike, orientation: ArrayLike = (0.0, 0.0, 0.0, 1.0), name: str = "pose") -> Pose:
@@ -55,6 +60,11 @@ class Pose:
         return cls(np.asarray(position, dtype=float).copy(), quat.from_matrix(rotation))
 
     @classmethod
+    def from_xyz_yaw(cls, x: float, y: float, z: float, yaw: float) -> Pose:
+        """At ``(x, y, z)``, turned by ``yaw`` (rad) about the vertical axis."""
+        return cls(np.array([x, y, z], dtype=float), np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]))
+
+    @classmethod
     def from_dict(cls, document: dict, name: str = "pose") -> Pose:
         """From ``{"position": [x, y, z], "orientation": [x, y, z, w]}``."""
         return cls.create(document["position"], document["orientation"], name)
@@ -62,10 +72,24 @@ class Pose:
     def to_dict(self) -> dict:
         return {"position": self.position.tolist(), "orientation": self.orientation.tolist()}
 
+    def as_list(self) -> list[float]:
+        """``[x, y, z, qx, qy, qz, qw]``."""
+        return [*map(float, self.position), *map(float, self.orientation)]
+
     @cached_property
     def rotation(self) -> NDArray:
         """Rotation matrix (3, 3), computed once per pose."""
         return quat.to_matrix(self.orientation)
+
+    def matrix(self) -> NDArray:
+        """Homogeneous transform (4, 4)."""
+        matrix = np.eye(4)
+        matrix[:3, :3], matrix[:3, 3] = self.rotation, self.position
+        return matrix
+
+    def yaw(self) -> float:
+        """Heading of the frame's x axis in the horizontal plane (rad)."""
+        return float(np.arctan2(self.rotation[1, 0], self.rotation[0, 0]))
 
     def inverse(self) -> Pose:
         inverse = quat.conjugate(self.orientation)
@@ -76,7 +100,20 @@ class Pose:
         return Pose(quat.rotate(self.orientation, other.position) + self.position,
                     quat.multiply(self.orientation, other.orientation))
 
+    __mul__ = compose
+
+    def translated(self, offset: ArrayLike) -> Pose:
+        """The same orientation, moved by ``offset`` (3,) in the parent frame."""
+        return Pose(self.position + np.asarray(offset, dtype=float), self.orientation)
+
     def apply(self, points: ArrayLike) -> NDArray:
         """Map points (..., 3) from this frame to the parent frame."""
         p = np.asarray(points, dtype=float)
         return p @ self.rotation.T + self.position
+
+
+def interpolate(start: Pose, end: Pose, s: float) -> Pose:
+    """The pose a fraction ``s`` in [0, 1] of the way: linear in position, slerp in rotation."""
+    s = min(max(float(s), 0.0), 1.0)
+    turn = quat.exp(s * quat.relative_rotvec(start.orientation, end.orientation))
+    return Pose(start.position + s * (end.position - start.position), quat.multiply(turn, start.orientation))

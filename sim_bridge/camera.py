@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from sim_bridge.geometry import Pose
+from kp_promp.transforms import Pose
 
 __all__ = ["CAMERA_IN_HAND", "CameraConfig", "CameraStats", "DrillCamera", "DrillMeasurement"]
 
@@ -130,7 +130,7 @@ class DrillCamera:
             return
         noise_rotation = Rotation.from_rotvec(self._rng.normal(0.0, config.orientation_noise, 3))
         pose = Pose(drill.position + self._rng.normal(0.0, config.position_noise, 3),
-                    (noise_rotation * Rotation.from_quat(drill.quaternion)).as_quat())
+                    (noise_rotation * Rotation.from_quat(drill.orientation)).as_quat())
         self._pending.append((t + config.latency, DrillMeasurement(t, pose)))
 
     def in_view(self, point: NDArray, hand_position: NDArray, hand_rotation: NDArray) -> bool:

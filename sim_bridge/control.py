@@ -17,7 +17,8 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.robot import PandaModel, panda_limits
-from sim_bridge.geometry import MIN_JERK_PEAK, Pose, interpolate, min_jerk
+from kp_promp.transforms import Pose, interpolate
+from sim_bridge.geometry import MIN_JERK_PEAK, min_jerk
 
 __all__ = ["JointImpedanceIK", "LinearMotion", "solve_ik"]
 
@@ -51,7 +52,7 @@ def solve_ik(model: PandaModel, target: Pose, q0: ArrayLike, iterations: int = 2
     """
     lower, upper = _joint_limits()
     q = np.clip(np.asarray(q0, dtype=float).copy(), lower, upper)
-    position, rotation = target.position, target.rotation()
+    position, rotation = target.position, target.rotation
     if posture_gain > 0.0 and posture is not None:
         _, jacobian = _pose_error(model, q, position, rotation)
         null = np.eye(model.nq) - np.linalg.pinv(jacobian) @ jacobian

@@ -410,7 +410,7 @@ def _pose_message(t: float, pose) -> PoseStamped:
     message.header.frame_id = BASE_FRAME
     position, orientation = message.pose.position, message.pose.orientation
     position.x, position.y, position.z = map(float, pose.position)
-    orientation.x, orientation.y, orientation.z, orientation.w = map(float, pose.quaternion)
+    orientation.x, orientation.y, orientation.z, orientation.w = map(float, pose.orientation)
     return message
 
 

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from PIL import Image
 
 from sim_bridge.control import JointImpedanceIK
-from sim_bridge.geometry import interpolate
+from kp_promp.transforms import interpolate
 from sim_bridge.scenarios import GRASP_IN_DRILL, PREGRASP_IN_DRILL
 from sim_bridge.sim import PandaScene
 

@@ -44,7 +44,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.robot import READY_CONFIGURATION
 from kp_promp.validation import finite_array
-from sim_bridge.geometry import Pose, min_jerk
+from kp_promp.transforms import Pose
+from sim_bridge.geometry import min_jerk
 
 __all__ = ["ABOVE_BOX_POSES", "BOXES", "BoxSpec", "DEMO_SCENARIOS", "DRILL_COM", "DRILL_HEIGHT", "DRILL_MASS",
            "DRILL_PARTS", "DrillPart", "GRASP_IN_DRILL", "HANDOVER_PUSH", "PICK_AREA", "PREGRASP_HEIGHT",

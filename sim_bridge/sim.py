@@ -24,7 +24,8 @@ from numpy.typing import ArrayLike, NDArray
 from kp_promp.robot import ARM_JOINTS, BASE_FRAME, EE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from kp_promp.validation import finite_array
 from sim_bridge.camera import CameraConfig, DrillCamera, DrillMeasurement
-from sim_bridge.geometry import Pose, mj_quat, ros_quat
+from kp_promp.transforms import Pose
+from sim_bridge.geometry import mj_quat, ros_quat
 from sim_bridge.model import FINGER_OPEN_WIDTH, JOINT_DAMPING, build_model
 from sim_bridge.scenarios import (BOXES, DRILL_HEIGHT, PUSHER_PARK, TABLE_TOP, PushPath, Scenario, box_frame_point,
                                   make_scenario)
@@ -177,7 +178,7 @@ class PandaScene:
     def _set_free_pose(self, pose: Pose) -> None:
         address = self._drill_qpos
         self.data.qpos[address:address + 3] = pose.position
-        self.data.qpos[address + 3:address + 7] = mj_quat(pose.quaternion)
+        self.data.qpos[address + 3:address + 7] = mj_quat(pose.orientation)
         self.data.qvel[self._drill_dof:self._drill_dof + 6] = 0.0
 
     # ------------------------------------------------------------------ inputs
@@ -317,7 +318,7 @@ class PandaScene:
         """Contacts and placement of the drill (see :class:`DrillStatus`)."""
         touching, fingers = self._drill_contacts()
         pose = self.drill_pose()
-        tilt = float(np.arccos(np.clip(pose.rotation()[2, 2], -1.0, 1.0)))
+        tilt = float(np.arccos(np.clip(pose.rotation[2, 2], -1.0, 1.0)))
         com = self.data.xipos[self._drill_body]
         return DrillStatus(pose=pose, held=len(fingers) == 2, box=None if fingers else self._box_of(com),
                            tilt=tilt, toppled=bool(tilt > _TOPPLE_TILT), off_table=bool(com[2] < TABLE_TOP),

@@ -35,7 +35,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from kp_promp.robot import BASE_FRAME, PandaModel
-from sim_bridge.geometry import MIN_JERK_PEAK, Pose, interpolate, min_jerk
+from kp_promp.transforms import Pose, interpolate
+from sim_bridge.geometry import MIN_JERK_PEAK, min_jerk
 from sim_bridge.scenarios import ABOVE_BOX_POSES, GRASP_IN_DRILL, PREGRASP_IN_DRILL, RELEASE_POSES, Scenario
 
 __all__ = ["EVENTS", "HandCommand", "HandTeacher", "KeyRecord", "TeachingResult", "TeachingStyle", "Waypoint", "main",
@@ -240,7 +241,7 @@ class HandTeacher:
         style = self.style
         rotation = Rotation.from_rotvec(self._rng.normal(0.0, style.orientation_noise, 3))
         return Pose(waypoint.pose.position + self._rng.normal(0.0, style.placement_noise, 3),
-                    (rotation * Rotation.from_quat(waypoint.pose.quaternion)).as_quat())
+                    (rotation * Rotation.from_quat(waypoint.pose.orientation)).as_quat())
 
     def _strokes(self, start: Pose, end: Pose) -> list[_Activity]:
         """Strokes from ``start`` to ``end``: maybe a hesitation half-way, maybe an overshoot."""
@@ -262,8 +263,8 @@ class HandTeacher:
 
     def _stroke_time(self, start: Pose, end: Pose, speed: float) -> float:
         distance = float(np.linalg.norm(end.position - start.position))
-        angle = float(np.linalg.norm((Rotation.from_quat(end.quaternion) * Rotation.from_quat(
-            start.quaternion).inv()).as_rotvec()))
+        angle = float(np.linalg.norm((Rotation.from_quat(end.orientation) * Rotation.from_quat(
+            start.orientation).inv()).as_rotvec()))
         return max(MIN_JERK_PEAK * distance / speed, MIN_JERK_PEAK * angle / self.style.angular_speed, 0.4)
 
     def _at_key(self, goal: Pose, waypoint: Waypoint) -> list[_Activity]:
@@ -327,7 +328,7 @@ class HandTeacher:
         frequencies, phases, directions = self._tremor
         tremor = style.tremor_force * (np.sin(2 * np.pi * frequencies * t + phases) @ directions)
         force = style.stiffness * error - style.damping * twist[:3] + self._load + tremor
-        torque = (style.rotational_stiffness * pin.log3(goal.rotation() @ rotation.T)
+        torque = (style.rotational_stiffness * pin.log3(goal.rotation @ rotation.T)
                   - style.rotational_damping * twist[3:])
         return _limit(force, style.max_force), _limit(torque, style.max_torque)
 
@@ -379,11 +380,11 @@ class TeachingResult:
 
     def document(self) -> dict:
         """The demonstration document of ``msg_schemas/demonstration.schema.json``."""
-        keys = [{"position": k.pose.position.tolist(), "orientation": k.pose.quaternion.tolist(),
+        keys = [{"position": k.pose.position.tolist(), "orientation": k.pose.orientation.tolist(),
                  "gripper": k.gripper, "stamp": k.stamp} for k in self.key_positions]
         drill = self.drill_start
         return {"format": "kp_promp/demonstration", "version": 1, "frame_id": BASE_FRAME, "key_positions": keys,
-                "frames": {"drill": {"position": drill.position.tolist(), "orientation": drill.quaternion.tolist()}},
+                "frames": {"drill": {"position": drill.position.tolist(), "orientation": drill.orientation.tolist()}},
                 "context": [], "start_joint_positions": self.joint_positions[0, :7].tolist()}
 
 
@@ -412,7 +413,7 @@ def teach_in_scene(scene, teacher: HandTeacher, update_period: float = 0.005, sa
                 _handle_event(scene, event, result, start)
         if result.drill_start is not None and step % sample_every == 0:
             tcp = scene.tcp_pose()
-            samples.append((state.time - start, state.position, tcp.position, tcp.quaternion, scene.gripper_width))
+            samples.append((state.time - start, state.position, tcp.position, tcp.orientation, scene.gripper_width))
         scene.step()
         step += 1
     scene.set_hand_wrench(np.zeros(3))

@@ -102,7 +102,7 @@ def test_lockstep_runs_are_bit_identical_over_dds(ros, launch):
         state = scene.step(pd_policy(scene.state()))
         assert state.time == pytest.approx(row[0], abs=1e-9)  # stamps are whole nanoseconds
         assert np.array_equal(np.concatenate([state.position, state.velocity, state.effort]), row[1:])
-    camera = [(m.pose.position[0], m.pose.quaternion[3]) for m in scene.camera_measurements()]
+    camera = [(m.pose.position[0], m.pose.orientation[3]) for m in scene.camera_measurements()]
     assert camera == [(x, w) for _, _, x, w in poses_a]
 
 

@@ -9,7 +9,7 @@ import pytest
 from kp_promp.robot import READY_CONFIGURATION, TORQUE_LIMITS, PandaModel
 from sim_bridge.camera import CameraConfig
 from sim_bridge.control import JointImpedanceIK, LinearMotion, solve_ik
-from sim_bridge.geometry import Pose
+from kp_promp.transforms import Pose
 from sim_bridge.scenarios import (GRASP_IN_DRILL, HANDOVER_PUSH, PREGRASP_IN_DRILL, SCENARIO_NAMES,
                                   make_scenario)
 from sim_bridge.sim import PandaScene
@@ -49,7 +49,7 @@ def test_mujoco_and_pinocchio_forward_kinematics_agree():
         position, rotation = model.forward_kinematics(q)
         tcp = scene.tcp_pose()
         assert np.abs(tcp.position - position).max() < 1e-6
-        assert np.abs(tcp.rotation() - rotation).max() < 1e-6
+        assert np.abs(tcp.rotation - rotation).max() < 1e-6
 
 
 def test_torques_are_saturated_and_bad_commands_refused():

@@ -34,7 +34,7 @@ def test_teacher_gives_five_key_positions_and_places_the_drill(demo1):
     for key, waypoint in zip(keys[1:], plan):
         error = np.linalg.norm(key.pose.position - waypoint.pose.position)
         assert 1e-4 < error < 0.02, f"{waypoint.name}: placed {error * 1e3:.1f} mm from the plan"
-        angle = 2 * np.arccos(min(1.0, abs(float(key.pose.quaternion @ waypoint.pose.quaternion))))
+        angle = 2 * np.arccos(min(1.0, abs(float(key.pose.orientation @ waypoint.pose.orientation))))
         assert angle < 0.15
     assert scene.drill_status().box == scene.scenario.box
 
