@@ -12,7 +12,7 @@ test: setup
 	$(PY) -m pytest -q test
 
 demo: setup
-	$(PY) -m kp_promp.demo --out out/demo
+	$(PY) -m kp_promp.ros.demo --out out/demo
 
 bench: setup
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

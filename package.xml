@@ -37,6 +37,8 @@
   <exec_depend>python3-mujoco-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
   <exec_depend>python3-movement-primitives-pip</exec_depend>
 
   <test_depend>ament_copyright</test_depend>

@@ -10,6 +10,8 @@ kp_controller:
     control_period: 0.001
     # s (steady clock) without a new joint state after which the run stops
     joint_state_timeout: 0.1
+    # s: ~/start needs a joint state at most this old (a waiting lockstep sim republishes every 0.2 s)
+    start_state_timeout: 0.5
     # s after which an object pose counts as stale (kept, and reported)
     object_pose_timeout: 0.5
     # publish ~/reference every n-th cycle
@@ -19,9 +21,11 @@ kp_controller:
     # D of eq. 7 (1/s); negative: critical, 2 sqrt(K)
     damping: -1.0
     # m: expected position tracking error, Sigma_y = std^2 I
-    tracking_std: 0.002
+    tracking_std: 0.01
     # m/s: expected velocity tracking error
     velocity_tracking_std: 0.02
+    # rad: expected orientation control error (eq. 10)
+    orientation_error_std: 0.17453292519943295
     # K_ori of eq. 10 (1/s)
     orientation_gain: 4.0
     # D_ori (1/s)
@@ -32,3 +36,5 @@ kp_controller:
     gripper_dwell: 1.0
     # kg carried after a grasp (the robot's load setting)
     payload_mass: 0.0
+    # fraction of the nominal joint friction fed forward
+    friction_compensation: 0.8

@@ -222,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot_model.add_argument("-o", "--output", default="model.png")
     plot_model.set_defaults(run=cmd_plot)
     sub.add_parser("bringup", help="start the sim and the nodes as processes (kp-promp bringup --help)")
+    sub.add_parser("study", help="simulated user study KP vs FT, writes a report (kp-promp study --help)")
     return parser
 
 
@@ -230,6 +231,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ["bringup"]:  # an application with its own options, not part of the core
         from kp_promp.ros.bringup import main as bringup
         return bringup(argv[1:])
+    if argv[:1] == ["study"]:  # the simulated user study needs the sim, which the core must not import
+        import importlib
+        return importlib.import_module("sim_bridge.study").main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     run: Callable[[argparse.Namespace], dict | None] = args.run

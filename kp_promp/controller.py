@@ -9,17 +9,25 @@ the frames and conditioned on the context) is conditioned on the measured positi
 
 computed in the equivalent Kalman form (a 6 x 6 solve instead of a 21 x 21 inverse).
 The tracking law ``a = -K (y - Phi w) - D (yd - Phid w) + Phidd w`` (eq. 7) is linear
-in ``w``, so its mean given the state is
+in ``w``; its mean given the state is eq. 8,
 
-    mu_a|x = (K Phi + D Phid + Phidd) mu_w|x - K y - D yd,
+    mu_a|x = -K~ (y - Phi mu_w) - D~ (yd - Phid mu_w) + Phidd mu_w,
 
-which equals eq. 8 with the time-varying gains of eq. 9:
+with the time-varying gains of eq. 9,
 
     K~ = K - (K Phi + D Phid + Phidd) Sigma_w|x Phi^T Sigma_y^-1
-    D~ = D - (K Phi + D Phid + Phidd) Sigma_w|x Phid^T Sigma_yd^-1.
+    D~ = D - (K Phi + D Phid + Phidd) Sigma_w|x Phid^T Sigma_yd^-1,
 
-Where the demonstrations agree (``Sigma_w`` small) ``K~ -> K``: stiff. Where they vary
-the posterior follows the robot and ``K~ -> 0``: compliant.
+which equals ``(K Phi + D Phid + Phidd) mu_w|x - K y - D yd``. Where the demonstrations
+agree (``Sigma_w`` small) ``K~ -> K``: stiff. Where they vary ``K~ -> 0``: compliant.
+
+Bounded gains (an extension, for safety): where the variance is large the ``Phidd`` term
+can give ``K~`` or ``D~`` negative eigenvalues, and then the loop is unstable (measured:
+two demonstrations that put the drill in different boxes make the arm throw it). The
+command therefore uses the symmetric parts of ``K~`` and ``D~`` with their eigenvalues
+clipped to ``[k_min, k_max]`` (by default between a tenth and all of the design gains'),
+which keeps the paper's stiff-where-they-agree, compliant-where-they-vary behaviour and
+the reference acceleration on the mean, and never pushes the arm away from the mean.
 """
 
 from __future__ import annotations
@@ -56,15 +64,22 @@ class TrajectoryTracker:
         Design gains K and D of eq. 7 (1/s^2, 1/s).
     tracking_covariance, velocity_tracking_covariance : ndarray (d, d)
         ``Sigma_y`` and ``Sigma_yd``: the expected tracking errors.
+    min_gain_ratio : tuple of float
+        Lower bounds of the eigenvalues of ``K~`` and ``D~`` as fractions of the smallest
+        eigenvalue of K and D (see the module docstring); the upper bounds are the largest
+        eigenvalues of K and D.
     """
 
     def __init__(self, basis: OptimalBasis, stiffness: NDArray, damping: NDArray, tracking_covariance: NDArray,
-                 velocity_tracking_covariance: NDArray):
+                 velocity_tracking_covariance: NDArray, min_gain_ratio: tuple[float, float] = (0.1, 0.3)):
         self.basis = basis
         self.stiffness, self.damping = np.asarray(stiffness, float), np.asarray(damping, float)
         self.noise = np.zeros((2 * basis.n_dof, 2 * basis.n_dof))
         d = basis.n_dof
         self.noise[:d, :d], self.noise[d:, d:] = tracking_covariance, velocity_tracking_covariance
+        self._inverse_noise = (np.linalg.inv(tracking_covariance), np.linalg.inv(velocity_tracking_covariance))
+        k_eig, d_eig = np.linalg.eigvalsh(self.stiffness), np.linalg.eigvalsh(self.damping)
+        self.gain_bounds = ((min_gain_ratio[0] * k_eig[0], k_eig[-1]), (min_gain_ratio[1] * d_eig[0], d_eig[-1]))
 
     def basis_matrices(self, t: float, hold: bool = False) -> tuple[NDArray, NDArray, NDArray]:
         """``Phi``, ``Phid``, ``Phidd`` (each (d, (N+2) d)) at ``t``; zero derivatives to hold."""
@@ -75,17 +90,25 @@ class TrajectoryTracker:
         return phi, phi_d, phi_dd
 
     def command(self, weights: Gaussian, t: float, y: NDArray, yd: NDArray, hold: bool = False) -> TrackingCommand:
-        """Mean acceleration ``mu_a|x`` (eq. 8) at phase ``t`` for the state ``(y, yd)``.
+        """Mean acceleration ``mu_a|x`` (eq. 8, bounded gains) at phase ``t`` for ``(y, yd)``.
 
         With ``hold`` the reference velocity and acceleration are zero (resting at a
         knot or after the end).
         """
         phi, phi_d, phi_dd = self.basis_matrices(t, hold)
         posterior = self.condition(weights, phi, phi_d, y, yd)
-        gain_map = self.stiffness @ phi + self.damping @ phi_d + phi_dd
-        acceleration = gain_map @ posterior.mean - self.stiffness @ y - self.damping @ yd
-        return TrackingCommand(acceleration, phi @ posterior.mean, phi_d @ posterior.mean, phi @ weights.mean,
-                               posterior)
+        k_eff, d_eff = self._gains(phi, phi_d, phi_dd, posterior.covariance)
+        mu = weights.mean
+        acceleration = (-_bounded(k_eff, *self.gain_bounds[0]) @ (y - phi @ mu)
+                        - _bounded(d_eff, *self.gain_bounds[1]) @ (yd - phi_d @ mu) + phi_dd @ mu)
+        return TrackingCommand(acceleration, phi @ posterior.mean, phi_d @ posterior.mean, phi @ mu, posterior)
+
+    def _gains(self, phi: NDArray, phi_d: NDArray, phi_dd: NDArray, posterior_covariance: NDArray
+               ) -> tuple[NDArray, NDArray]:
+        """``K~`` and ``D~`` of eq. 9 for the posterior covariance ``Sigma_w|x``."""
+        gain_map = (self.stiffness @ phi + self.damping @ phi_d + phi_dd) @ posterior_covariance
+        return (self.stiffness - gain_map @ phi.T @ self._inverse_noise[0],
+                self.damping - gain_map @ phi_d.T @ self._inverse_noise[1])
 
     def condition(self, weights: Gaussian, phi: NDArray, phi_d: NDArray, y: NDArray, yd: NDArray,
                   noise: NDArray | None = None) -> Gaussian:
@@ -101,14 +124,22 @@ class TrajectoryTracker:
         covariance = weights.covariance - gain @ sigma_ht.T
         return Gaussian(mean, 0.5 * (covariance + covariance.T))
 
-    def effective_gains(self, weights: Gaussian, t: float, hold: bool = False) -> tuple[NDArray, NDArray]:
-        """``K~`` and ``D~`` of eq. 9 at phase ``t`` (they do not depend on the state)."""
+    def effective_gains(self, weights: Gaussian, t: float, hold: bool = False,
+                        bounded: bool = False) -> tuple[NDArray, NDArray]:
+        """``K~`` and ``D~`` of eq. 9 at phase ``t`` (they do not depend on the state).
+
+        With ``bounded`` as the command uses them (symmetric, eigenvalues clipped).
+        """
         phi, phi_d, phi_dd = self.basis_matrices(t, hold)
-        d = self.basis.n_dof
-        zero = np.zeros(d)
+        zero = np.zeros(self.basis.n_dof)
         posterior = self.condition(weights, phi, phi_d, zero, zero)
-        gain_map = self.stiffness @ phi + self.damping @ phi_d + phi_dd
-        noise_y, noise_yd = self.noise[:d, :d], self.noise[d:, d:]
-        k_eff = self.stiffness - gain_map @ posterior.covariance @ phi.T @ np.linalg.inv(noise_y)
-        d_eff = self.damping - gain_map @ posterior.covariance @ phi_d.T @ np.linalg.inv(noise_yd)
+        k_eff, d_eff = self._gains(phi, phi_d, phi_dd, posterior.covariance)
+        if bounded:
+            return _bounded(k_eff, *self.gain_bounds[0]), _bounded(d_eff, *self.gain_bounds[1])
         return k_eff, d_eff
+
+
+def _bounded(gain: NDArray, low: float, high: float) -> NDArray:
+    """The symmetric part of a gain matrix with its eigenvalues clipped to ``[low, high]``."""
+    values, vectors = np.linalg.eigh(0.5 * (gain + gain.T))
+    return (vectors * np.clip(values, low, high)) @ vectors.T

@@ -5,17 +5,22 @@ affine maps (a frame's weights into the base frame, eq. 6) and the product of
 Gaussians (fusion of frames, eq. 6). ``fit_mixture`` learns eq. 4 from a handful of
 demonstrations with a documented regulariser:
 
-    Sigma_c = S_c + lambda * Sigma_0,    Sigma_0 = diag(prior_std^2)
+    Sigma_c = S_c + lambda * (Sigma_0 + beta * Iso(S_c)),    Sigma_0 = diag(prior_std^2)
 
 where ``S_c`` is the (responsibility-weighted) maximum-likelihood covariance and
 ``prior_std`` has the units of each dimension (e.g. 5 mm for key positions). This is
 diagonal loading with a physically scaled prior: with 4 demonstrations in 21+
 dimensions ``S_c`` has rank 3, and the prior makes ``Sigma_c`` positive definite with
-a condition number bounded by the ratio of the data's spread to the prior's. With
-``lambda = 0`` the mean and covariance are exactly the sample mean and the MLE
-covariance. For several components the EM of :class:`sklearn.mixture.GaussianMixture`
-runs on the data scaled by ``prior_std``, where its ``reg_covar * I`` is exactly
-``lambda * Sigma_0``.
+a condition number bounded by the ratio of the data's spread to the prior's.
+``Iso(S_c)`` is block diagonal with ``tr(S_k) / 3 I`` for every 3-D block ``S_k`` (a key
+position; of the spread the context does not explain): a point seen to move by
+centimetres in some direction in a frame is assumed uncertain in the other directions
+too. With few demonstrations the spread is only sampled in a few directions; without
+this, two demonstrations would make a frame as sure of a grasp anywhere off the line
+between them as the object's frame is. With ``lambda = 0`` the mean and covariance are
+exactly the sample mean and the MLE covariance. For several components the EM of
+:class:`sklearn.mixture.GaussianMixture` (responsibilities only) runs on the data scaled by
+``prior_std``, where its ``reg_covar * I`` is ``lambda * Sigma_0``.
 """
 
 from __future__ import annotations
@@ -147,22 +152,42 @@ def responsibilities_of(features: NDArray, n_components: int, prior_std: NDArray
     return gmm.predict_proba(scaled)
 
 
-def fit_mixture(samples: ArrayLike, responsibilities: ArrayLike, prior_std: ArrayLike, strength: float) -> Mixture:
+def _block_spread(scatter: NDArray, n_blocks: int) -> NDArray:
+    """``tr(S_k) / 3`` of the first ``n_blocks`` 3-D blocks, of what the rest does not explain.
+
+    The dimensions after the blocks (the context) explain part of the spread linearly;
+    only the residual ``S_bb - S_bc S_cc^+ S_cb`` is spread isotropically, so that
+    conditioning on the context still removes what it explains.
+    """
+    b = 3 * n_blocks
+    residual = scatter[:b, :b]
+    if b < scatter.shape[0]:
+        cross = scatter[:b, b:]
+        residual = residual - cross @ np.linalg.pinv(scatter[b:, b:]) @ cross.T
+    return np.trace(residual.reshape(n_blocks, 3, n_blocks, 3), axis1=1, axis2=3).diagonal() / 3.0
+
+
+def fit_mixture(samples: ArrayLike, responsibilities: ArrayLike, prior_std: ArrayLike, strength: float,
+                isotropy: float = 0.0, n_blocks: int = 0) -> Mixture:
     """Components from samples (K, D) and responsibilities (K, C), regularised.
 
     ``mu_c`` is the responsibility-weighted mean and ``Sigma_c = S_c + strength *
-    diag(prior_std^2)`` (see the module docstring).
+    (diag(prior_std^2) + isotropy * Iso(S_c))``, ``Iso`` over the first ``n_blocks`` 3-D
+    blocks (see the module docstring).
     """
     x = finite_array(samples, "samples", ndim=2)
     r = finite_array(responsibilities, "responsibilities", shape=(x.shape[0], None))
     std = finite_array(prior_std, "prior_std", shape=(x.shape[1],))
-    if strength < 0 or not np.isfinite(strength):
-        raise ValueError(f"regularisation strength: must be >= 0, got {strength!r}")
+    if strength < 0 or not np.isfinite(strength) or isotropy < 0 or not np.isfinite(isotropy):
+        raise ValueError(f"regularisation strength and isotropy: must be >= 0, got {strength!r}, {isotropy!r}")
+    if not 0 <= 3 * n_blocks <= x.shape[1]:
+        raise ValueError(f"n_blocks: {n_blocks} blocks of 3 do not fit {x.shape[1]} dimensions")
     counts = r.sum(axis=0)
     components = []
     for c in range(r.shape[1]):
         mean = r[:, c] @ x / counts[c]
         diff = x - mean
         scatter = (r[:, c, None] * diff).T @ diff / counts[c]
-        components.append(Gaussian(mean, _symmetric(scatter + strength * np.diag(std**2))))
+        iso = np.concatenate([np.repeat(_block_spread(scatter, n_blocks), 3), np.zeros(x.shape[1] - 3 * n_blocks)])
+        components.append(Gaussian(mean, _symmetric(scatter + strength * np.diag(std**2 + isotropy * iso))))
     return Mixture(counts / counts.sum(), tuple(components))

@@ -48,14 +48,16 @@ N_DOF = 3
 
 @dataclass(frozen=True)
 class Regularization:
-    """Prior of the covariances: ``Sigma = S + strength * diag(std^2)`` (see distribution).
+    """Prior of the covariances: ``Sigma = S + strength * (diag(std^2) + isotropy * Iso(S))``.
 
-    The standard deviations are per dimension kind, in its units: key positions (m),
-    boundary velocities (m/s), context (its own units; the default suits positions in metres)
-    and key orientations (rad).
+    See :mod:`kp_promp.distribution`. The standard deviations are per dimension kind, in
+    its units: key positions (m), boundary velocities (m/s), context (its own units; the
+    default suits positions in metres) and key orientations (rad). ``isotropy`` spreads a
+    key position's variance seen in some directions to all (0 turns it off).
     """
 
     strength: float = 1.0
+    isotropy: float = 0.5
     position_std: float = 0.005
     velocity_std: float = 0.005
     context_std: float = 0.001
@@ -426,7 +428,7 @@ def learn(demonstrations: Sequence[Demonstration], v_max: ArrayLike, a_max: Arra
     model_components = {}
     for name in chosen:
         mixture = fit_mixture(np.hstack([frame_weights[name], context]), responsibilities, prior,
-                              regularization.strength)
+                              regularization.strength, regularization.isotropy, n_key + 2)
         to_local = Pose.identity() if name == BASE else None
         quaternions = np.array([[(to_local or d.frames[name].inverse()).compose(k.pose).orientation
                                  for k in d.key_poses] for d in demonstrations])  # (K, N, 4)

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["ARM_JOINTS", "BASE_FRAME", "EE_FRAME", "FINGER_JOINTS", "JOINT_NAMES", "PandaLimits",
-           "PandaModel", "READY_CONFIGURATION", "TORQUE_LIMITS", "TORQUE_RATE_LIMIT", "panda_description_dir",
-           "panda_limits", "panda_urdf_path"]
+__all__ = ["ARM_JOINTS", "BASE_FRAME", "EE_FRAME", "FINGER_JOINTS", "JOINT_FRICTION", "JOINT_NAMES", "PandaLimits",
+           "PandaModel", "READY_CONFIGURATION", "ROTOR_INERTIA", "TORQUE_LIMITS", "TORQUE_RATE_LIMIT",
+           "panda_description_dir", "panda_limits", "panda_urdf_path"]
 
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
@@ -37,6 +37,12 @@ TORQUE_LIMITS = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 TORQUE_RATE_LIMIT = 1000.0
 #: Fully open finger joint position (m, per finger).
 FINGER_OPEN = 0.04
+#: Reflected rotor inertia of each arm joint (kg m^2), MuJoCo Menagerie's value for the Panda.
+#: Not in the URDF; at the wrist it is ten times the link's own inertia.
+ROTOR_INERTIA = 0.1
+#: Coulomb friction of the arm joints (Nm): about the saturation level identified on the real
+#: robot by Gaz et al. (IEEE RA-L 2019), half their ``phi_1``.
+JOINT_FRICTION = np.array([0.27, 0.44, 0.32, 0.64, 0.42, 0.15, 0.28])
 
 
 def panda_description_dir() -> Path:
@@ -95,13 +101,17 @@ class PandaModel:
         their mass stays part of the hand.
     ee_frame : str
         Frame controlled as the end effector.
+    rotor_inertia : float
+        Reflected rotor inertia added to every arm joint (Pinocchio's ``armature``, which
+        CRBA, RNEA and ABA account for).
 
     All methods take the 7 arm joint positions ``q`` (and velocities ``dq``) in the
     order of :data:`ARM_JOINTS`; Jacobians are in ``LOCAL_WORLD_ALIGNED`` (the base's
     axes at the frame's origin), the convention of the controller.
     """
 
-    def __init__(self, finger_position: float = FINGER_OPEN, ee_frame: str = EE_FRAME):
+    def __init__(self, finger_position: float = FINGER_OPEN, ee_frame: str = EE_FRAME,
+                 rotor_inertia: float = ROTOR_INERTIA):
         import pinocchio as pin
         self._pin = pin
         full = _full_model()
@@ -110,6 +120,7 @@ class PandaModel:
         for joint in lock:
             q_ref[full.joints[joint].idx_q] = finger_position
         self.model = pin.buildReducedModel(full, lock, q_ref)
+        self.model.armature[:] = rotor_inertia
         self.data = self.model.createData()
         if not self.model.existFrame(ee_frame):
             raise ValueError(f"ee_frame: no frame {ee_frame!r} in the Panda model")

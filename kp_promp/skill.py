@@ -17,6 +17,8 @@ ROS. Each cycle it
 5. turns them into torques by inverse dynamics (Pinocchio RNEA, gravity excluded as the
    Panda compensates it itself; the held payload's weight is added when it is known),
    then saturates and rate-limits them. Any non-finite input gives no command at all.
+   Part of the joints' Coulomb friction is fed forward (the model's rotor inertia is in
+   Pinocchio's model).
 
 The skill starts from where the robot is: at ``start`` the weight distribution is
 conditioned on the measured start position and velocity (the first key position and
@@ -35,7 +37,7 @@ from kp_promp import quaternion as quat
 from kp_promp.controller import TrackingCommand, TrajectoryTracker
 from kp_promp.distribution import Gaussian
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
-from kp_promp.robot import PandaLimits, PandaModel, READY_CONFIGURATION, panda_limits
+from kp_promp.robot import JOINT_FRICTION, PandaLimits, PandaModel, READY_CONFIGURATION, panda_limits
 from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
 from kp_promp.transforms import Pose
 
@@ -93,16 +95,20 @@ class ControllerGains:
     (1/s), ``orientation_damping`` D_ori (1/s), control error ``orientation_error_std``
     (rad), ``max_angular_velocity`` (rad/s) for the clipping. Composition: the standard
     deviations of the three tasks' accelerations (m/s^2, rad/s^2) set their weights in
-    the product of Gaussians; the posture task pulls weakly towards ``posture``.
+    the product of Gaussians; the posture task pulls weakly towards ``posture``. Friction:
+    ``friction_compensation`` of the nominal Coulomb friction
+    (:data:`kp_promp.robot.JOINT_FRICTION`) is fed forward in the direction of the commanded
+    joint velocity, smoothed over ``friction_velocity`` (rad/s); less than all of it, as an
+    overcompensated joint chatters.
     """
 
     stiffness: float = 400.0
     damping: float | None = None
-    tracking_std: float = 0.002
+    tracking_std: float = 0.01
     velocity_tracking_std: float = 0.02
     orientation_gain: float = 4.0
     orientation_damping: float = 40.0
-    orientation_error_std: float = float(np.deg2rad(2.0))
+    orientation_error_std: float = float(np.deg2rad(10.0))
     max_angular_velocity: float = 1.0
     posture_stiffness: float = 25.0
     position_task_std: float = 0.1
@@ -112,6 +118,8 @@ class ControllerGains:
     gripper_dwell: float = 1.0
     payload_mass: float = 0.0
     start_std: float = 1e-4
+    friction_compensation: float = 0.8
+    friction_velocity: float = 0.01
 
     @property
     def position_damping(self) -> float:
@@ -273,7 +281,8 @@ class SkillController:
                                            self._orientation_error, self.gains.max_angular_velocity)
         angular = -self.gains.orientation_damping * (omega - omega_d)
         ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
-        torque = self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian)
+        torque = (self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian)
+                  + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, tracking.reference,
                           tracking.prior_reference, target.mean, self.done)
@@ -300,6 +309,10 @@ class SkillController:
         ddq = np.linalg.solve(hessian, gradient)
         lower, upper = joint_acceleration_bounds(q, dq, self.dt, self.limits)
         return np.clip(ddq, lower, upper)
+
+    def _friction(self, velocity: NDArray) -> NDArray:
+        """Coulomb friction feedforward (7,) for the commanded joint velocity."""
+        return self.gains.friction_compensation * JOINT_FRICTION * np.tanh(velocity / self.gains.friction_velocity)
 
     def _payload_torque(self, jacobian: NDArray) -> NDArray:
         """Joint torques that carry the held payload's weight at the TCP (0 when empty)."""

@@ -7,12 +7,13 @@ are kept as bodies (``fusestatic`` off) so that ``panda_hand_tcp`` exists.
 
 Physics choices, and why:
 
-* Arm joints get an armature of 0.1 kg m^2 (the reflected rotor inertia) and a viscous
-  damping of 1 Nm s/rad, the values of MuJoCo Menagerie's Panda, and a Coulomb friction
-  (:data:`JOINT_FRICTION`) of about the saturation level of the friction identified on
-  the real robot by Gaz et al. (IEEE RA-L 2019, half their ``phi_1``), so that an arm in
-  gravity compensation stays where a hand leaves it. The Pinocchio model of the
-  controller has none of these: a realistic model error.
+* Arm joints get the reflected rotor inertia of the robot description
+  (:data:`kp_promp.robot.ROTOR_INERTIA`, MuJoCo Menagerie's 0.1 kg m^2), a viscous damping
+  of 1 Nm s/rad (Menagerie's) and the Coulomb friction :data:`kp_promp.robot.JOINT_FRICTION`
+  (about the saturation level identified on the real robot by Gaz et al., IEEE RA-L 2019),
+  so that an arm in gravity compensation stays where a hand leaves it. The controller's
+  Pinocchio model has the rotor inertia but no damping, and compensates only part of the
+  friction: a realistic model error.
 * Gravity compensation inside the sim, as the Panda's own controller does: every moving
   robot body has ``gravcomp = 1`` (MuJoCo applies the exact anti-gravity force at each
   body's centre of mass). A held object is *not* compensated (no payload configured).
@@ -35,18 +36,18 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
-from kp_promp.robot import ARM_JOINTS, FINGER_JOINTS, TORQUE_LIMITS, panda_description_dir, panda_urdf_path
+from kp_promp.robot import (ARM_JOINTS, FINGER_JOINTS, JOINT_FRICTION, ROTOR_INERTIA, TORQUE_LIMITS,
+                            panda_description_dir, panda_urdf_path)
 from sim_bridge.camera import CAMERA_IN_HAND, CameraConfig
 from sim_bridge.scenarios import BOXES, DRILL_PARTS, PUSHER_HALF_SIZE, PUSHER_PARK, TABLE_TOP, BoxSpec
 
-__all__ = ["ARMATURE", "FINGER_OPEN_WIDTH", "GRIPPER_KP", "GRIPPER_KV", "JOINT_DAMPING", "JOINT_FRICTION",
+__all__ = ["ARMATURE", "FINGER_OPEN_WIDTH", "GRIPPER_KP", "GRIPPER_KV", "JOINT_DAMPING",
            "build_model"]
 
-#: Reflected rotor inertia (kg m^2) and viscous damping (Nm s/rad) of each arm joint.
-ARMATURE = 0.1
+#: Reflected rotor inertia (kg m^2) of each arm joint: the robot description's.
+ARMATURE = ROTOR_INERTIA
+#: Viscous damping (Nm s/rad) of each arm joint.
 JOINT_DAMPING = 1.0
-#: Coulomb friction (Nm) of each arm joint.
-JOINT_FRICTION = (0.27, 0.44, 0.32, 0.64, 0.42, 0.15, 0.28)
 #: Opening width (m) of the fully open hand (two fingers of 0.04 m each).
 FINGER_OPEN_WIDTH = 0.08
 #: Gripper position servo on the opening width: stiffness (N/m) and damping (N s/m).

@@ -26,13 +26,13 @@ import mujoco
 from numpy.typing import NDArray
 from PIL import Image
 
+from kp_promp.transforms import Pose, interpolate
 from sim_bridge.control import JointImpedanceIK
-from kp_promp.transforms import interpolate
-from sim_bridge.scenarios import GRASP_IN_DRILL, PREGRASP_IN_DRILL
+from sim_bridge.scenarios import GRASP_IN_DRILL, PREGRASP_IN_DRILL, PUSHER_PARK
 from sim_bridge.sim import PandaScene
 
-__all__ = ["VIEWS", "FrameRecorder", "RenderingUnavailable", "SceneRenderer", "View", "rendering_available", "save_gif",
-           "save_png", "save_png_frames"]
+__all__ = ["VIEWS", "FrameRecorder", "RenderingUnavailable", "SceneRenderer", "View", "render_replay",
+           "rendering_available", "save_gif", "save_png", "save_png_frames"]
 
 
 class RenderingUnavailable(RuntimeError):
@@ -149,6 +149,23 @@ def save_gif(frames: Iterable[NDArray], path: str | Path, fps: float = 10.0, col
     quantized[0].save(path, save_all=True, append_images=quantized[1:], duration=int(round(1000 / fps)), loop=0,
                       optimize=True)
     return path
+
+
+def render_replay(scenario: str, samples: Iterable[tuple[float, NDArray, Pose]], path: str | Path,
+                  fps: float = 8.0, width: int = 480, height: int = 320, view: str | View = "workspace") -> Path:
+    """A GIF of a recorded run: samples ``(t, joint positions (9,), drill pose)`` in time order.
+
+    The scene is posed kinematically (:meth:`PandaScene.show`), one frame every ``1/fps`` s.
+    """
+    scene = PandaScene(scenario)
+    frames, next_time = [], None
+    with SceneRenderer(scene, width, height, view) as renderer:
+        for t, positions, drill in samples:
+            if next_time is None or t >= next_time:
+                scene.show(positions, drill, PUSHER_PARK if scene.scenario.push is None else None)
+                frames.append(renderer.render())
+                next_time = t + 1.0 / fps
+    return save_gif(frames, path, fps)
 
 
 def render_scene(path: Path, scenario: str = "handover", width: int = 960, height: int = 640) -> Path:

@@ -22,9 +22,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.robot import ARM_JOINTS, BASE_FRAME, EE_FRAME, JOINT_NAMES, TORQUE_LIMITS
+from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 from sim_bridge.camera import CameraConfig, DrillCamera, DrillMeasurement
-from kp_promp.transforms import Pose
 from sim_bridge.geometry import mj_quat, ros_quat
 from sim_bridge.model import FINGER_OPEN_WIDTH, JOINT_DAMPING, build_model
 from sim_bridge.scenarios import (BOXES, DRILL_HEIGHT, PUSHER_PARK, TABLE_TOP, PushPath, Scenario, box_frame_point,
@@ -105,7 +105,7 @@ class PandaScene:
     brake_damping : float
         Joint damping (Nm s/rad) while the brakes are engaged.
     joint_friction : bool
-        Model the arm joints' Coulomb friction (:data:`sim_bridge.model.JOINT_FRICTION`).
+        Model the arm joints' Coulomb friction (:data:`kp_promp.robot.JOINT_FRICTION`).
     """
 
     def __init__(self, scenario: str | Scenario = "demo1", seed: int = 0, control_period: float = 0.001,
@@ -268,6 +268,17 @@ class PandaScene:
         """Put the drill at ``pose`` at rest (for tests and scripted scenes)."""
         self._set_free_pose(pose)
         mujoco.mj_forward(self.model, self.data)
+
+    def show(self, positions: ArrayLike, drill: Pose, pusher: ArrayLike | None = None) -> None:
+        """Pose the scene kinematically, without physics (to replay a recorded run).
+
+        ``positions`` (9,) are the joint positions in the order of ``JOINT_NAMES``.
+        """
+        self.data.qpos[self._qpos] = finite_array(positions, "positions", shape=(len(JOINT_NAMES),))
+        self.data.qvel[self._dof] = 0.0
+        if pusher is not None:
+            self.data.mocap_pos[self._pusher_mocap] = pusher
+        self.set_drill_pose(drill)
 
     # ------------------------------------------------------------------ outputs
     @property

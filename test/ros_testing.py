@@ -10,14 +10,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
-from typing import Callable
 
-import rclpy
-from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
+from kp_promp.ros.client import RosClient
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -42,7 +37,8 @@ class NodeProcess:
         return self.popen.poll() is None
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
@@ -61,44 +57,8 @@ class NodeProcess:
         return self.stop(signal.SIGKILL)
 
 
-class RosTestNode:
-    """An rclpy context, node and executor of the test process itself."""
+class RosTestNode(RosClient):
+    """The test process's own rclpy node (see :class:`kp_promp.ros.client.RosClient`)."""
 
     def __init__(self, name: str = "test_node"):
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = Node(name, context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
-        """Spin until ``predicate()`` is true; False on timeout."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            self.executor.spin_once(timeout_sec=0.01)
-        return predicate()
-
-    def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def call(self, srv_type, name: str, request=None, timeout: float = 15.0):
-        """Call a service and return the response (waits for the server first)."""
-        client = self.node.create_client(srv_type, name)
-        try:
-            if not self.spin_until(client.service_is_ready, timeout):
-                raise TimeoutError(f"service {name} not available after {timeout} s")
-            future = client.call_async(request if request is not None else srv_type.Request())
-            if not self.spin_until(future.done, timeout):
-                raise TimeoutError(f"service {name} did not answer within {timeout} s")
-            return future.result()
-        finally:
-            self.node.destroy_client(client)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        super().__init__(name)

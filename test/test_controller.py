@@ -50,11 +50,17 @@ def test_kalman_form_equals_the_information_form_of_notes():
     mean = mu + sigma @ (phi.T @ inv_y @ (y - phi @ mu) + phi_d.T @ inv_yd @ (yd - phi_d @ mu))
     np.testing.assert_allclose(posterior.covariance, sigma, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(posterior.mean, mean, atol=1e-10)
-    # and the command equals eq. 8 written with the time-varying gains of eq. 9
+    # eq. 8 with the gains of eq. 9 is the mean of eq. 7 given the state ...
     k_eff, d_eff = tracker.effective_gains(weights, t)
-    mu_w = weights.mean
-    eq8 = -k_eff @ (y - phi @ mu_w) - d_eff @ (yd - phi_d @ mu_w) + phi_dd @ mu_w
-    np.testing.assert_allclose(tracker.command(weights, t, y, yd).acceleration, eq8, atol=1e-8)
+    eq8 = -k_eff @ (y - phi @ mu) - d_eff @ (yd - phi_d @ mu) + phi_dd @ mu
+    eq7_mean = (tracker.stiffness @ phi + tracker.damping @ phi_d + phi_dd) @ posterior.mean \
+        - tracker.stiffness @ y - tracker.damping @ yd
+    np.testing.assert_allclose(eq8, eq7_mean, atol=1e-8)
+    # ... and the command is eq. 8 with those gains bounded (symmetric, eigenvalues clipped)
+    k_bounded, d_bounded = tracker.effective_gains(weights, t, bounded=True)
+    assert np.all(np.linalg.eigvalsh(k_bounded) >= 10.0 - 1e-9) and np.all(np.linalg.eigvalsh(d_bounded) >= 6 - 1e-9)
+    command = -k_bounded @ (y - phi @ mu) - d_bounded @ (yd - phi_d @ mu) + phi_dd @ mu
+    np.testing.assert_allclose(tracker.command(weights, t, y, yd).acceleration, command, atol=1e-8)
 
 
 def test_stiffness_is_lower_where_the_demonstrations_vary():
@@ -246,3 +252,20 @@ def test_payload_weight_is_carried_after_the_grasp(model):
     assert controller._holding_payload
     _, _, jacobian, _ = controller.robot.kinematics(q, dq)
     np.testing.assert_allclose(controller._payload_torque(jacobian), 9.81 * jacobian[2])
+
+
+def test_bounded_gains_keep_the_loop_stable_where_eq_9_goes_negative():
+    """Where demos vary a lot eq. 9's K~ can turn negative; the command's gains never do."""
+    tracker, weights, basis = tracker_and_weights([1e-6, 1e-6, 5e-2, 1e-6])
+    times = np.linspace(0.0, basis.duration, 200)
+    raw = [np.linalg.eigvalsh(0.5 * (k + k.T)).min() for k, _ in (tracker.effective_gains(weights, t) for t in times)]
+    assert min(raw) < 0.0
+    for t in times:
+        k, d = tracker.effective_gains(weights, t, bounded=True)
+        assert np.linalg.eigvalsh(k).min() >= 0.1 * 100.0 - 1e-9 and np.linalg.eigvalsh(d).min() >= 0.3 * 20.0 - 1e-9
+    # started 5 cm off the mean, the bounded loop converges
+    y, yd, dt = basis.rows_at(0.0)[0] @ basis.weight_matrix(weights.mean) + 0.05, np.zeros(3), 0.001
+    for t in np.arange(0.0, basis.duration, dt):
+        a = tracker.command(weights, t, y, yd).acceleration
+        yd, y = yd + a * dt, y + (yd + a * dt) * dt
+    np.testing.assert_allclose(y, basis.rows_at(basis.duration)[0] @ basis.weight_matrix(weights.mean), atol=2e-3)

@@ -189,9 +189,9 @@ def test_mixture_separates_two_boxes():
     drops = sorted(mixture.weight_distribution({"drill": drill_pose(0.5, -0.3, 0)}, component=c).mean[12]
                    for c in range(2))
     np.testing.assert_allclose(drops, [RELEASE[0], RELEASE[0] + 0.3], atol=5e-3)
-    # a single Gaussian averages the two boxes: its release lies between them
+    # a single Gaussian averages the two boxes: its release lies between them, in neither
     middle = single.weight_distribution({"drill": drill_pose(0.5, -0.3, 0)}).mean[12]
-    assert abs(middle - (RELEASE[0] + 0.15)) < 0.01
+    assert RELEASE[0] + 0.05 < middle < RELEASE[0] + 0.3 - 0.05
 
 
 def test_document_round_trip_is_exact(tmp_path):
@@ -299,3 +299,15 @@ def test_orientation_fusion_finds_the_weighted_minimiser():
         best = minimize(cost, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-14})
         assert np.linalg.norm(best.x) < 1e-6
         assert np.all(np.linalg.eigvalsh(covariance[0]) > 0)
+
+
+def test_isotropy_lets_two_demonstrations_generalise():
+    """Two demos show the base frame the grasp moving along one line only: without the
+    isotropic spread it is as sure of the grasp off that line as the drill frame is."""
+    demos = [pick_and_place(drill_pose(0.42, -0.22, 0.0)), pick_and_place(drill_pose(0.55, -0.25, 0.6))]
+    novel = drill_pose(0.5, -0.3, 0.17)
+    truth = novel.apply(GRASP_IN_DRILL)
+    plain = learn(demos, V_MAX, A_MAX, regularization=Regularization(isotropy=0.0))
+    spread = learn(demos, V_MAX, A_MAX)
+    assert np.linalg.norm(plain.weight_distribution({"drill": novel}).mean[6:9] - truth) > 0.01
+    assert np.linalg.norm(spread.weight_distribution({"drill": novel}).mean[6:9] - truth) < 0.003

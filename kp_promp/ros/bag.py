@@ -28,6 +28,11 @@ can tell a gap in the file.
 Every write reaches the OS at once (no user-space buffer): a killed writer leaves every finished
 chunk readable, and :func:`read_raw` / :func:`bag_summary` recover them (a damaged file raises
 :class:`BagCorruptError` in strict mode, naming what could be recovered).
+
+API: :class:`BagWriter` (``add_topic``, ``write`` of ROS messages or CDR bytes, ``flush``, ``close``);
+:func:`read_messages` -> ``(topic, message, log_time_ns)``; :func:`read_raw` -> :class:`RawMessage`
+(bytes and both times, for replay); :func:`bag_summary` -> :class:`BagSummary` (topics, types, QoS,
+counts, span, damage); :func:`message_definition` / :func:`checked_definition`; QoS helpers.
 """
 
 from __future__ import annotations
@@ -537,11 +542,16 @@ class BagWriter:
         publish_time : int, optional
             Publish time, nanoseconds (defaults to ``log_time``).
         """
+        if self._closed:
+            raise ValueError(f"{self.path} is closed")
         if isinstance(message, (bytes, bytearray, memoryview)):
             data = bytes(message)
         else:
+            type_name = type_name_of(message)
             if topic not in self._topics:
-                self.add_topic(topic, type_name_of(message))
+                self.add_topic(topic, type_name)
+            if self._topics[topic].type_name != type_name:
+                raise TypeError(f"{topic} carries {self._topics[topic].type_name}, not {type_name}")
             data = serialize_message(message)
         info = self._topics.get(topic)
         if info is None:
@@ -862,8 +872,9 @@ def read_raw(path: str | os.PathLike, topics: Iterable[str] | None = None, *, st
         Only these topics (default all).
     strict : bool
         If true, a damaged file raises :class:`BagCorruptError`: an unclosed (truncated) file before
-        any message, damage found while reading (a corrupt chunk) when it is met. If false, every
-        readable message is yielded and the damage is logged as a warning.
+        any message, damage found while reading (a corrupt chunk of a file with an intact index)
+        when it is met. Either way the error counts every message that can be recovered. If false,
+        every readable message is yielded and the damage is logged as a warning.
     logger : object with ``warning``, optional
         Where damage is reported when ``strict`` is false (None: not reported).
 
@@ -880,10 +891,11 @@ def read_raw(path: str | os.PathLike, topics: Iterable[str] | None = None, *, st
     state = _ReadState(path)
     for message in _stored_messages(path, topics, state):
         if strict and state.problems:
-            raise BagCorruptError(path, state.problems, dict(state.counts))
+            break
         yield message
-    if strict and state.problems:
-        raise BagCorruptError(path, state.problems, dict(state.counts))
+    if strict and state.problems:  # damage an intact-looking file revealed: count what is readable
+        summary = bag_summary(path, verify=True)
+        raise BagCorruptError(path, summary.problems, summary.counts())
     for problem in state.problems if logger is not None else ():
         logger.warning(f"{path}: {problem}")
 
@@ -973,3 +985,28 @@ def string_list_parameter(node: Any, name: str) -> list[str]:
         return list(node.get_parameter(name).value or [])
     except ParameterUninitializedException:
         return []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m kp_promp.ros.bag BAG [--verify]``: print a bag's summary (like ``ros2 bag info``).
+
+    Exit code 0 for an intact bag, 1 for a damaged one (the report says what can be recovered),
+    2 when there is no bag.
+    """
+    parser = argparse.ArgumentParser(prog="python -m kp_promp.ros.bag", description="Summarise an MCAP bag.")
+    parser.add_argument("bag", help=".mcap file or bag directory")
+    parser.add_argument("--verify", action="store_true", help="read every chunk and check its CRC")
+    args = parser.parse_args(argv)
+    try:
+        summary = bag_summary(args.bag, verify=args.verify)
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(summary)
+    if not summary.complete:
+        print(f"recoverable: {summary.message_count} messages (read with strict=False, or play with mcap_player)")
+    return 0 if summary.complete else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -3,12 +3,13 @@
 Interface (names relative to the node, ``kp_controller``)
 ---------------------------------------------------------
 srv ``~/start``   std_srvs/Trigger: begin, once there is a model, a joint state younger than
-                  ``joint_state_timeout`` and a pose of every task frame of the model.
+                  ``start_state_timeout`` and a pose of every task frame of the model.
 srv ``~/stop``    std_srvs/Trigger: stop commanding.
 pub ``/effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (Nm), gravity
                   excluded, one per new joint state while running. Never non-finite, always
                   within the torque and torque-rate limits (kp_promp.safety).
-pub ``~/reference`` geometry_msgs/PoseStamped: the pose the controller tracks now (every
+pub ``~/reference`` geometry_msgs/PoseStamped: the skill's planned pose now, the mean of the
+                  fused trajectory distribution and the interpolated key orientation (every
                   ``reference_divider``-th cycle).
 pub ``~/events``  std_msgs/String: JSON events (started, gripper, done, stopped, stale_pose,
                   refused) so that runs can be scored from a bag.
@@ -19,9 +20,10 @@ client ``/gripper/command`` std_srvs/SetBool, called (asynchronously) at the key
 
 Timing: each joint state with a newer stamp is one cycle, ``dt`` the stamp difference (a
 lockstep sim republishing an unchanged state is not answered twice). Joint states that stop
-for ``joint_state_timeout`` (steady clock) stop the run; an object pose older than
-``object_pose_timeout`` is kept and reported once; poses are ignored while the gripper
-holds the object (it moves with the hand).
+for ``joint_state_timeout`` (steady clock) stop the run. An object pose whose stamp is more
+than ``object_pose_timeout`` behind the latest joint state's is kept and reported once
+(stamps, not the wall clock: a lockstep sim's time stands still while it waits); poses are
+ignored while the gripper holds the object (it moves with the hand).
 """
 
 from __future__ import annotations
@@ -50,17 +52,21 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "frames": (["drill"], "task frames to subscribe to (/<frame>/pose); the model's frames must be among them"),
     "control_period": (0.001, "s: dt of the first cycle and the torque-rate limit's period"),
     "joint_state_timeout": (0.1, "s (steady clock) without a new joint state after which the run stops"),
+    "start_state_timeout": (0.5, "s: ~/start needs a joint state at most this old (a waiting lockstep sim "
+                                 "republishes every 0.2 s)"),
     "object_pose_timeout": (0.5, "s after which an object pose counts as stale (kept, and reported)"),
     "reference_divider": (10, "publish ~/reference every n-th cycle"),
     "stiffness": (_GAINS.stiffness, "K of eq. 7 (1/s^2)"),
     "damping": (-1.0, "D of eq. 7 (1/s); negative: critical, 2 sqrt(K)"),
     "tracking_std": (_GAINS.tracking_std, "m: expected position tracking error, Sigma_y = std^2 I"),
     "velocity_tracking_std": (_GAINS.velocity_tracking_std, "m/s: expected velocity tracking error"),
+    "orientation_error_std": (_GAINS.orientation_error_std, "rad: expected orientation control error (eq. 10)"),
     "orientation_gain": (_GAINS.orientation_gain, "K_ori of eq. 10 (1/s)"),
     "orientation_damping": (_GAINS.orientation_damping, "D_ori (1/s)"),
     "max_angular_velocity": (_GAINS.max_angular_velocity, "rad/s: clipping of eq. 10"),
     "gripper_dwell": (_GAINS.gripper_dwell, "s the arm rests at a key position while the gripper acts"),
     "payload_mass": (_GAINS.payload_mass, "kg carried after a grasp (the robot's load setting)"),
+    "friction_compensation": (_GAINS.friction_compensation, "fraction of the nominal joint friction fed forward"),
 }
 
 
@@ -76,18 +82,20 @@ class ControllerNode(Node):
             tracking_std=self.get_parameter("tracking_std").value,
             velocity_tracking_std=self.get_parameter("velocity_tracking_std").value,
             orientation_gain=self.get_parameter("orientation_gain").value,
+            orientation_error_std=self.get_parameter("orientation_error_std").value,
             orientation_damping=self.get_parameter("orientation_damping").value,
             max_angular_velocity=self.get_parameter("max_angular_velocity").value,
             gripper_dwell=self.get_parameter("gripper_dwell").value,
-            payload_mass=self.get_parameter("payload_mass").value)
+            payload_mass=self.get_parameter("payload_mass").value,
+            friction_compensation=self.get_parameter("friction_compensation").value)
         if not self.gains.stiffness > 0 or not self.get_parameter("control_period").value > 0:
             raise ValueError("stiffness and control_period must be positive")
         self.robot = PandaModel()
         self._log = ThrottledLog(self)
         self.model: KPModel | None = None
         self.skill: SkillController | None = None
-        self._joint_state = None  # (ArmState, steady receive time)
-        self._poses: dict[str, tuple[Pose, float]] = {}
+        self._joint_state = None  # (ArmState, steady receive time, header stamp)
+        self._poses: dict[str, tuple[Pose, float]] = {}  # pose, capture stamp (s)
         self._last_stamp: float | None = None
         self._cycles = 0
         self._stale_reported: set[str] = set()
@@ -130,7 +138,7 @@ class ControllerNode(Node):
         except ValueError as error:
             self._log.warn(f"pose_{name}", f"ignored a pose of {name}: {error}")
             return
-        self._poses[name] = (pose, time.monotonic())
+        self._poses[name] = (pose, message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
         self._stale_reported.discard(name)
         if self.skill is not None:
             try:
@@ -144,11 +152,15 @@ class ControllerNode(Node):
         except ValueError as error:
             self._log.warn("joint_state", f"ignored a joint state: {error}")
             return
-        self._joint_state = (state, time.monotonic())
+        self._joint_state = (state, time.monotonic(), message.header.stamp)
         if self.skill is None:
             return
         if self._last_stamp is not None and state.stamp <= self._last_stamp:
             return  # a republished (or older) state: answered already
+        self._cycle(state, message.header.stamp)
+
+    def _cycle(self, state, stamp) -> None:
+        """One control cycle for a new joint state: command, gripper, reference, end."""
         dt = self.get_parameter("control_period").value if self._last_stamp is None else state.stamp - self._last_stamp
         self._last_stamp = state.stamp
         result = self.skill.step(state.q, state.dq, dt)
@@ -161,7 +173,7 @@ class ControllerNode(Node):
             self._command_gripper(event.action == "close", event.key)
         self._cycles += 1
         if self._cycles % self.get_parameter("reference_divider").value == 0:
-            self._publish_reference(result, message)
+            self._publish_reference(result, stamp)
         if result.done:
             self._finish("done", f"skill finished at phase {result.phase:.3f} s")
 
@@ -175,8 +187,8 @@ class ControllerNode(Node):
                 raise ValueError(f"no model received on {self.get_parameter('model_topic').value}")
             if self._joint_state is None:
                 raise ValueError("no joint state received on /joint_states")
-            state, received = self._joint_state
-            if time.monotonic() - received > self.get_parameter("joint_state_timeout").value:
+            state, received, _ = self._joint_state
+            if time.monotonic() - received > self.get_parameter("start_state_timeout").value:
                 raise ValueError(f"the latest joint state is {time.monotonic() - received:.2f} s old")
             skill = SkillController(self.model, self.gains, self.robot, dt=self.get_parameter("control_period").value)
             events = skill.start(state.q, state.dq, self._current_poses())
@@ -184,11 +196,13 @@ class ControllerNode(Node):
             response.success, response.message = False, f"not started: {error}"
             self.get_logger().warning(response.message)
             return response
-        self.skill, self._last_stamp, self._cycles = skill, state.stamp, 0
+        self.skill, self._last_stamp, self._cycles = skill, None, 0
+        self._event("started", duration=self.model.timing.total)
         for event in events:
             self._command_gripper(event.action == "close", event.key)
+        # answer the latest state at once: a lockstep sim waits for this command to step
+        self._cycle(state, self._joint_state[2])
         response.success, response.message = True, f"started: T = {self.model.timing.total:.2f} s"
-        self._event("started", duration=self.model.timing.total)
         self.get_logger().info(response.message)
         return response
 
@@ -214,11 +228,14 @@ class ControllerNode(Node):
             self._finish("stopped", f"no new joint state for {age:.2f} s: stopped commanding")
             return
         timeout = self.get_parameter("object_pose_timeout").value
-        for name, (_, received) in self._poses.items():
-            if name in self.model.frames and time.monotonic() - received > timeout and name not in self._stale_reported:
+        now = self._joint_state[0].stamp  # robot time: sim time in simulation, where a waiting sim stands still
+        for name, (_, captured) in self._poses.items():
+            age = now - captured
+            if name in self.model.frames and age > timeout and name not in self._stale_reported:
                 self._stale_reported.add(name)
-                self.get_logger().warning(f"pose of {name} is older than {timeout} s: keeping the last one")
-                self._event("stale_pose", frame=name, age=time.monotonic() - received)
+                self.get_logger().warning(f"pose of {name} is {age:.2f} s old (more than {timeout} s): "
+                                          "keeping the last one")
+                self._event("stale_pose", frame=name, age=age)
 
     def _finish(self, event: str, message: str) -> None:
         self.skill = None
@@ -234,15 +251,16 @@ class ControllerNode(Node):
         future.add_done_callback(lambda f: None if f.result() is None or f.result().success else
                                  self.get_logger().error(f"gripper refused: {f.result().message}"))
 
-    def _publish_reference(self, result, joint_state: JointState) -> None:
+    def _publish_reference(self, result, stamp) -> None:
         message = PoseStamped()
         message.header.frame_id = BASE_FRAME
-        message.header.stamp = joint_state.header.stamp
-        message.pose = pose_to_msg(Pose(result.reference_position, result.reference_orientation))
+        message.header.stamp = stamp
+        message.pose = pose_to_msg(Pose(result.planned_position, result.reference_orientation))
         self._reference_pub.publish(message)
 
     def _event(self, event: str, **fields) -> None:
-        record = {"event": event, "stamp": self._last_stamp, **fields}
+        # stamped with the latest joint state's time (sim time in simulation)
+        record = {"event": event, "stamp": None if self._joint_state is None else self._joint_state[0].stamp, **fields}
         self._event_pub.publish(String(data=json.dumps(record, default=float)))
 
 

@@ -30,11 +30,18 @@ reliable, keep last 1: compatible with reliable and best-effort (rclpy/rclcpp ti
 subscribers, and never blocking.
 
 Timing: messages are published in log-time order at ``start + (t - t_first) / rate`` of the monotonic
-clock; with ``rate`` 0, after every 5 messages on a topic the player waits until all reliable
-subscriptions have acknowledged them (never more than the publisher's history of 10 in flight, so
-none is overwritten before delivery). Before exiting it waits for every message to be acknowledged.
+clock. With ``rate`` 0, after every 10 messages on a topic (the publisher's history) the player waits
+until all reliable subscriptions have acknowledged them, so none is overwritten before delivery;
+Fast DDS piggybacks a heartbeat on the sample that fills the history, so such a window is
+acknowledged within the readers' response delay (about 5 ms), not its 3 s heartbeat period.
+Before exiting, the player waits for every message to be acknowledged (up to that heartbeat period
+for the last partial window, at most 5 s).
 Exit code 0 when done or stopped by SIGINT/SIGTERM, 1 on an error (no bag, nothing to play, damaged
 bag with ``strict``, no subscribers within ``wait_timeout``).
+
+From Python: ``McapPlayer([Parameter("bag", value=path), Parameter("rate", value=0.0)],
+context=context).play(threading.Event())`` blocks until done (it needs no spinning; run it in a
+thread if the caller's nodes must spin meanwhile).
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ from typing import Iterator, Sequence
 
 import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.context import Context
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -57,11 +65,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from kp_promp.ros.bag import (BagSummary, RawMessage, adapt_offer_to_recorded_offers, bag_summary,
-                              cli_parameter_overrides, message_class, read_raw, stop_on_signals,
+from kp_promp.ros.bag import (DEFAULT_QOS_DEPTH, BagSummary, RawMessage, adapt_offer_to_recorded_offers,
+                              bag_summary, cli_parameter_overrides, message_class, read_raw, stop_on_signals,
                               string_list_parameter)
 
-ACK_BATCH = 5  # messages in flight per topic with rate 0: half the publishers' history depth
+ACK_WINDOW = DEFAULT_QOS_DEPTH  # messages in flight per topic with rate 0: the publishers' history
 ACK_TIMEOUT = Duration(seconds=5.0)  # longest wait for acknowledgements before going on (with a warning)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -108,8 +116,8 @@ class _Output:
 class McapPlayer(Node):
     """Publishes a bag's messages; :meth:`play` runs the whole replay."""
 
-    def __init__(self, overrides: Sequence[Parameter] = ()):
-        super().__init__("mcap_player", parameter_overrides=list(overrides))
+    def __init__(self, overrides: Sequence[Parameter] = (), context: Context | None = None):
+        super().__init__("mcap_player", parameter_overrides=list(overrides), context=context)
         self.declare_parameter("bag", "")
         self.declare_parameter("rate", 1.0)
         self.declare_parameter("start_offset", 0.0)
@@ -208,10 +216,12 @@ class McapPlayer(Node):
         output = self._outputs[message.topic]
         output.publisher.publish(message.data)
         output.unacked += 1
-        if self._rate == 0 and output.unacked >= ACK_BATCH:
+        if self._rate == 0 and output.unacked >= ACK_WINDOW:
             self._await_acks(output)
 
     def _await_acks(self, output: _Output) -> None:
+        if output.unacked == 0:
+            return
         if not output.publisher.wait_for_all_acked(ACK_TIMEOUT) and not output.warned:
             output.warned = True
             self.get_logger().warning(f"Subscribers of {output.publisher.topic_name} did not acknowledge within "
@@ -222,12 +232,10 @@ class McapPlayer(Node):
         """One pass over the bag; returns the number of messages published."""
         origin = time.monotonic_ns()
         published = 0
-        for bag_time, message in self._events(read_raw(summary.path, list(self._outputs), strict=False,
-                                                       logger=None), start):
-            if self._rate > 0 and stop.wait(max(0.0, (origin + (bag_time - start) / self._rate
-                                                      - time.monotonic_ns()) / 1e9)):
-                break
-            if stop.is_set():
+        messages = read_raw(summary.path, list(self._outputs), strict=False, logger=None)
+        for bag_time, message in self._events(messages, start):
+            due = origin + (bag_time - start) / self._rate if self._rate > 0 else origin
+            if stop.wait(max(0.0, (due - time.monotonic_ns()) / 1e9)):
                 break
             if message is None:
                 self._clock.publish(_clock_message(bag_time))

@@ -10,7 +10,8 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
 - ``output`` (string, ``""``): ``*.mcap`` for one file; otherwise a directory in which a rosbag2
   bag directory ``rosbag2_YYYY_MM_DD-HH_MM_SS`` (``<name>_0.mcap`` + ``metadata.yaml``) is created.
   Empty: the current directory.
-- ``topics`` (string array, empty): topics to record; empty records every topic discovered.
+- ``topics`` (string array, unset): topics to record; unset (or empty) records every topic
+  discovered except hidden ones (a name part starting with ``_``).
 - ``exclude_regex`` (string, ``""``): topics matching it (``re.search``) are not recorded.
 - ``compression`` (``zstd``): chunk compression, ``zstd``, ``lz4`` or ``none`` (rosbag2's default).
 - ``chunk_size`` (int, 786432): uncompressed chunk size in bytes.
@@ -31,8 +32,16 @@ publisher appearing later with a weaker offer is warned about (its messages cann
 The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
 time is the middleware's receive timestamp and publish time the publisher's source timestamp
 (rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
-summary and index, report the messages per topic and exit 0; after SIGKILL every chunk but the one
-being filled is readable (see :mod:`kp_promp.ros.bag`).
+summary and index, report the messages per topic (and any the middleware reported lost) and exit 0;
+after SIGKILL every chunk but the one being filled is readable (see :mod:`kp_promp.ros.bag`).
+
+From Python, in the caller's own context and executor::
+
+    recorder = McapRecorder([Parameter("output", value="run.mcap"),
+                             Parameter("topics", value=["/joint_states"])], context=context)
+    executor.add_node(recorder)
+    ...                                   # spin
+    recorder.drain(executor); recorder.close(); recorder.destroy_node()
 """
 
 from __future__ import annotations
@@ -48,18 +57,21 @@ from pathlib import Path
 from typing import Sequence
 
 import rclpy
+from rclpy.context import Context
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from kp_promp.ros.bag import (BagWriter, DEFAULT_CHUNK_SIZE, adapt_request_to_offers, cli_parameter_overrides,
                               message_class, stop_on_signals, string_list_parameter)
 
-DRAIN_SECONDS = 0.5  # after a stop signal, messages already received are written for at most this long
+DRAIN_SECONDS = 1.0  # after a stop signal, messages already received are written for at most this long
+DRAIN_QUIET = 0.05  # ... until none has arrived for this long (a zero-timeout wait misses ready data)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -92,8 +104,8 @@ def _common_type_hash(infos: Sequence[TopicEndpointInfo]) -> str:
 class McapRecorder(Node):
     """Subscribes to the selected topics as they appear and writes their messages to a bag."""
 
-    def __init__(self, overrides: Sequence[Parameter] = ()):
-        super().__init__("mcap_recorder", parameter_overrides=list(overrides))
+    def __init__(self, overrides: Sequence[Parameter] = (), context: Context | None = None):
+        super().__init__("mcap_recorder", parameter_overrides=list(overrides), context=context)
         self.declare_parameter("output", "")
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY)  # unset: all
         self.declare_parameter("exclude_regex", "")
@@ -109,7 +121,7 @@ class McapRecorder(Node):
         self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
                                  compression=self.get_parameter("compression").value,
                                  chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
-        self._recorded: dict[str, object] = {}
+        self._recorded: dict[str, Subscription] = {}
         self._ignored: set[str] = set()  # topics warned about once and not recorded
         self._lost: Counter = Counter()
         self._started = time.monotonic()
@@ -120,6 +132,11 @@ class McapRecorder(Node):
         if flush_period > 0:
             self._timers.append(self.create_timer(flush_period, self._writer.flush))
         self._discover()
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written so far, per recorded topic."""
+        return self._writer.message_counts
 
     # discovery -------------------------------------------------------------------------------
 
@@ -149,11 +166,13 @@ class McapRecorder(Node):
         if not infos:
             return  # only subscribers so far: the type and the offers come with a publisher
         if len(types) != 1:
-            return self._ignore(topic, f"it has several types {types}")
+            self._ignore(topic, f"it has several types {types}")
+            return
         try:
             msg_type = message_class(types[0])
         except TypeError as error:
-            return self._ignore(topic, str(error))
+            self._ignore(topic, str(error))
+            return
         offers = [info.qos_profile for info in infos]
         self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
         qos = adapt_request_to_offers(offers, self._depth)
@@ -194,13 +213,17 @@ class McapRecorder(Node):
     # shutdown --------------------------------------------------------------------------------
 
     def drain(self, executor: SingleThreadedExecutor) -> None:
-        """Run the callbacks of messages already received, for at most DRAIN_SECONDS."""
+        """Write the messages already received: run callbacks until DRAIN_QUIET passes without one.
+
+        A zero timeout would not do: with rmw_fastrtps, a zero-timeout wait does not report a
+        subscription ready again while messages are pending, so such a loop stops early.
+        """
         for timer in self._timers:
             self.destroy_timer(timer)
         deadline = time.monotonic() + DRAIN_SECONDS
         while time.monotonic() < deadline:
             try:
-                handler, *_ = executor.wait_for_ready_callbacks(timeout_sec=0.0)
+                handler, *_ = executor.wait_for_ready_callbacks(timeout_sec=DRAIN_QUIET)
             except TimeoutException:
                 return
             handler()
@@ -208,7 +231,7 @@ class McapRecorder(Node):
     def close(self) -> None:
         """Close the bag (summary, index, metadata) and report what was recorded."""
         self._writer.close()
-        counts = self._writer.message_counts
+        counts = self.message_counts
         types = self._writer.topics
         lines = [f"  {topic}  {types[topic]}  {count}" + (f"  ({self._lost[topic]} lost in transport)"
                                                           if self._lost[topic] else "")

@@ -1,0 +1,453 @@
+"""Method FT of the paper's user study: a ProMP learned from full end-effector trajectories.
+
+The baseline of section V: a Probabilistic Movement Primitive with 24 normalised radial
+basis functions (RBFs), "evenly split between the pick and the place actions", learned in
+the same frames as method KP and run by the same :class:`~kp_promp.skill.SkillController`
+with the same gains. Design, in the order of the learning:
+
+Events and idle cut (:func:`segment`)
+    A demonstration is the sampled TCP path between "start" and "finish" with the gripper
+    width. The gripper closes where the width first drops by :data:`GRIPPER_CHANGE` below
+    its start value and opens where it next rises that much above its running minimum
+    (a real recorder sees the same in the finger joint states). The idle parts are cut
+    with a speed threshold, :data:`IDLE_SPEED` = 2 cm/s on the central-difference TCP
+    speed: the kept part runs from the first sample faster than that to the last one
+    before the gripper opens. A hand holding the arm still (tremor, drift) stays below
+    about 1.4 cm/s in the simulated teacher and its strokes peak at 10-20 cm/s, so the
+    threshold separates the two; the part of a stroke's minimum-jerk start below it is
+    a few millimetres. Everything after the release (the person letting go) is idle for
+    the task. This gives three events per demonstration: start, grasp, release.
+
+Phase and basis (:class:`RBFBasis`)
+    The demonstrations are aligned at the events: the pick (start to grasp) maps to the
+    phase ``z`` in [0, 1/2] and the place (grasp to release) to [1/2, 1], each linearly
+    in time. On ``z`` lie the 24 normalised RBFs of movement_primitives' ProMP (centres
+    ``linspace(0, 1, 24)``, so 12 in each half, bandwidth ``h = -1 / (8 n^2 ln 0.7)``).
+    In time this is one ProMP per action with 12 RBFs each, sharing the boundary, so the
+    trajectory is continuous at the grasp. The model's segment durations are the mean
+    demonstrated ones (a ProMP reproduces the demonstrated pace). Knots = the events,
+    gripper states ``open, closed, open``, and the arm rests at the grasp while the
+    gripper closes, as for KP (``Timing.rest_knots``).
+
+Weights (:func:`trajectory_weights`)
+    Per demonstration the weights come from movement_primitives' regression
+    ``ProMP.weights`` (ridge least squares, the per-demonstration step of Paraschos et
+    al.). Its EM ``ProMP.imitate`` is not used: it builds dense (3 T) x (3 T) matrices
+    per demonstration (T samples: 450 MB for a 25 s demonstration at 100 Hz) and has no
+    covariance prior. The weight Gaussian is instead the sample mean and covariance plus
+    the same prior as KP, ``Sigma = S + strength diag(std^2)`` with the key-position
+    standard deviation for every weight (:class:`~kp_promp.model.Regularization`).
+
+Frames (eq. 6)
+    Normalised RBFs sum to one at every phase, so ``R y(t) + p = sum_i psi_i(t) (R w_i + p)``:
+    a frame change rotates and translates every 3-D weight (there are no velocity
+    weights, unlike KP's). Each frame holds its own Gaussian (and mixture components,
+    with responsibilities shared by all frames as in :func:`kp_promp.model.learn`), and
+    :meth:`FTModel.weight_distribution` fuses them by a product of Gaussians in the base.
+
+Orientations (section IV-B)
+    Per event and frame an :class:`~kp_promp.orientation.OrientationGaussian` of the
+    demonstrated TCP orientations at that event, fused over frames like KP's key
+    orientations. The controller blends between them along each segment, so FT controls
+    the orientation exactly as KP does, from 3 instead of 5 key orientations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from kp_promp import quaternion as quat
+from kp_promp.distribution import Gaussian, Information, fit_mixture, responsibilities_of
+from kp_promp.frames import BASE
+from kp_promp.model import FrameComponent, Regularization, _clustering_features
+from kp_promp.orientation import OrientationGaussian, fuse_orientations
+from kp_promp.timing import Timing
+from kp_promp.transforms import Pose
+from kp_promp.validation import finite_array
+
+__all__ = ["FTModel", "GRIPPER_CHANGE", "IDLE_SPEED", "N_RBF", "RBFBasis", "Segmentation", "TrajectoryDemonstration",
+           "learn_ft", "rbf_frame_affine", "segment", "trajectory_weights"]
+
+#: RBFs of the paper's FT baseline, split evenly between the pick and the place.
+N_RBF = 24
+#: TCP speed (m/s) above which the arm counts as moving (idle cut).
+IDLE_SPEED = 0.02
+#: Change of the gripper width (m) that marks a gripper action.
+GRIPPER_CHANGE = 0.002
+#: movement_primitives' RBF overlap (its ProMP default).
+OVERLAP = 0.7
+N_DOF = 3
+GRIPPER = ("open", "closed", "open")
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryDemonstration:
+    """A full-trajectory demonstration, as recorded between "start" and "finish".
+
+    Attributes
+    ----------
+    time : ndarray (T,)
+        Sample times (s), strictly increasing.
+    positions : ndarray (T, 3)
+        TCP positions in the base frame (m).
+    orientations : ndarray (T, 4)
+        TCP quaternions x, y, z, w.
+    gripper_width : ndarray (T,)
+        Opening width of the fingers (m).
+    frames : dict of str to Pose
+        Poses of the task frames (e.g. the drill) during the demonstration.
+    source : str
+    """
+
+    time: NDArray
+    positions: NDArray
+    orientations: NDArray
+    gripper_width: NDArray
+    frames: Mapping[str, Pose] = field(default_factory=dict)
+    source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        t = finite_array(self.time, f"{self.source}: time", ndim=1)
+        if t.size < 3 or np.any(np.diff(t) <= 0.0):
+            raise ValueError(f"{self.source}: time: need at least 3 strictly increasing samples")
+        for name, shape in (("positions", (t.size, 3)), ("orientations", (t.size, 4)), ("gripper_width", (t.size,))):
+            object.__setattr__(self, name, finite_array(getattr(self, name), f"{self.source}: {name}", shape=shape))
+        object.__setattr__(self, "time", t)
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Sample indices of the three events: start of motion, grasp, end of motion before the release."""
+
+    start: int
+    grasp: int
+    end: int
+
+    @property
+    def indices(self) -> tuple[int, int, int]:
+        return self.start, self.grasp, self.end
+
+
+def gripper_events(width: ArrayLike, change: float = GRIPPER_CHANGE) -> tuple[int, int]:
+    """Indices where the gripper closes and then opens again, from its width (T,).
+
+    Closing: the first sample ``change`` below the start width; opening: the first later
+    sample ``change`` above the running minimum since closing.
+
+    Raises
+    ------
+    ValueError
+        When the gripper never closes, or never opens again.
+    """
+    w = np.asarray(width, dtype=float)
+    closed = np.flatnonzero(w < w[0] - change)
+    if closed.size == 0:
+        raise ValueError("gripper: it never closes (the width never drops)")
+    close = int(closed[0])
+    rising = np.flatnonzero(w[close:] > np.minimum.accumulate(w[close:]) + change)
+    if rising.size == 0:
+        raise ValueError("gripper: it never opens again after closing")
+    return close, close + int(rising[0])
+
+
+def segment(demo: TrajectoryDemonstration, idle_speed: float = IDLE_SPEED) -> Segmentation:
+    """Events of a demonstration and its active part (see the module docstring)."""
+    close, release = gripper_events(demo.gripper_width)
+    speed = np.linalg.norm(np.gradient(demo.positions, demo.time, axis=0), axis=1)
+    moving = np.flatnonzero(speed > idle_speed)
+    before_release = moving[moving < release]
+    if moving.size == 0 or moving[0] >= close or before_release[-1] <= close:
+        raise ValueError(f"{demo.source}: no motion faster than {idle_speed} m/s both before and after the grasp")
+    return Segmentation(int(moving[0]), close, int(before_release[-1]))
+
+
+def _phase(time: NDArray, knots: NDArray) -> NDArray:
+    """Phase in [0, 1] of times (T,) for knot times (S+1,): segment s maps linearly to [s/S, (s+1)/S]."""
+    n_segments = knots.size - 1
+    s = np.clip(np.searchsorted(knots, time, side="right") - 1, 0, n_segments - 1)
+    return (s + (time - knots[s]) / (knots[s + 1] - knots[s])) / n_segments
+
+
+def trajectory_weights(phase: ArrayLike, positions: ArrayLike, n_basis: int = N_RBF) -> NDArray:
+    """RBF weights of one trajectory by movement_primitives' ``ProMP.weights`` regression.
+
+    Parameters
+    ----------
+    phase : array_like (T,)
+        Phase of each sample, from 0 to 1.
+    positions : array_like (T, 3)
+
+    Returns
+    -------
+    weights : ndarray (n_basis * 3,)
+        Stacked per RBF, ``(w_1x, w_1y, w_1z, w_2x, ...)``, the layout of :meth:`RBFBasis.expand`.
+    """
+    from movement_primitives.promp import ProMP
+    y = finite_array(positions, "positions", shape=(None, N_DOF))
+    z = np.array(phase, dtype=float)  # a copy: ProMP normalises its time argument in place
+    per_dof = ProMP(N_DOF, n_basis).weights(z, y)  # (3 n,), one block of n per DoF
+    return per_dof.reshape(N_DOF, n_basis).T.ravel()
+
+
+def rbf_frame_affine(pose: Pose, n_basis: int) -> tuple[NDArray, NDArray]:
+    """``(Rbar, tbar)`` of eq. 6 for RBF weights: every weight is rotated and translated.
+
+    Returns shapes (3 n, 3 n) and (3 n,): ``w_base = Rbar w_M + tbar``.
+    """
+    return np.kron(np.eye(n_basis), pose.rotation), np.tile(pose.position, n_basis)
+
+
+class RBFBasis:
+    """Normalised RBFs on a piecewise-linear phase, as a :class:`~kp_promp.skill.SkillBasis`.
+
+    Parameters
+    ----------
+    durations : array_like (S,)
+        Duration (s) of each segment between consecutive events.
+    n_basis : int
+        RBFs in all, centred evenly on the phase [0, 1] (movement_primitives' layout).
+    n_dof : int
+    overlap : float
+        movement_primitives' overlap parameter of the bandwidth.
+
+    The phase of time ``t`` in segment ``s`` is ``z = (s + (t - t_s) / h_s) / S``, so
+    ``dz/dt = 1 / (S h_s)``. With ``b_i = exp(-(z - c_i)^2 / (2 h))``, ``B = sum b_i`` and
+    ``psi_i = b_i / B``:
+
+        psi'  = b' / B - psi B' / B,
+        psi'' = b'' / B - 2 psi' B' / B - psi B'' / B,
+
+    with ``b_i' = -(z - c_i) b_i / h`` and ``b_i'' = ((z - c_i)^2 / h^2 - 1 / h) b_i``; the time
+    derivatives are ``psi' dz/dt`` and ``psi'' (dz/dt)^2``.
+    """
+
+    def __init__(self, durations: ArrayLike, n_basis: int = N_RBF, n_dof: int = N_DOF, overlap: float = OVERLAP):
+        h = finite_array(durations, "durations", ndim=1)
+        if h.size < 1 or np.any(h <= 0.0):
+            raise ValueError(f"durations: need at least one positive duration, got {h.tolist()}")
+        if n_basis < 2:
+            raise ValueError(f"n_basis: need at least 2 RBFs, got {n_basis}")
+        self.durations = h
+        self.knots = np.concatenate(([0.0], np.cumsum(h)))
+        self.n_dof = int(n_dof)
+        self.n_basis = int(n_basis)
+        self.centers = np.linspace(0.0, 1.0, self.n_basis)
+        self.bandwidth = -1.0 / (8.0 * self.n_basis**2 * np.log(overlap))
+
+    @property
+    def duration(self) -> float:
+        return float(self.knots[-1])
+
+    def phase(self, t: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Phase ``z`` and ``dz/dt`` of times (T,), clipped to [0, T]."""
+        times = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
+        s = np.clip(np.searchsorted(self.knots, times, side="right") - 1, 0, self.durations.size - 1)
+        n_segments = self.durations.size
+        return (s + (times - self.knots[s]) / self.durations[s]) / n_segments, 1.0 / (n_segments * self.durations[s])
+
+    def phase_rows(self, z: ArrayLike) -> NDArray:
+        """``psi``, ``dpsi/dz`` and ``d^2psi/dz^2`` at phases (T,), shape (3, T, n_basis)."""
+        d = np.asarray(z, dtype=float)[:, None] - self.centers  # (T, n)
+        b = np.exp(-d * d / (2.0 * self.bandwidth))
+        b1 = -d / self.bandwidth * b
+        b2 = (d * d / self.bandwidth**2 - 1.0 / self.bandwidth) * b
+        total, total1, total2 = (x.sum(axis=1, keepdims=True) for x in (b, b1, b2))
+        psi = b / total
+        psi1 = b1 / total - psi * total1 / total
+        psi2 = b2 / total - 2.0 * psi1 * total1 / total - psi * total2 / total
+        return np.stack([psi, psi1, psi2])
+
+    def rows(self, t: ArrayLike, derivative: int = 0) -> NDArray:
+        """Per-DoF rows of position, velocity or acceleration (``derivative`` 0, 1, 2) at times, (T, n)."""
+        if derivative not in (0, 1, 2):
+            raise ValueError(f"derivative: must be 0, 1 or 2, got {derivative!r}")
+        z, rate = self.phase(np.atleast_1d(t))
+        return self.phase_rows(z)[derivative] * rate[:, None] ** derivative
+
+    def rows_at(self, t: float) -> NDArray:
+        """Position, velocity and acceleration rows at one time, shape (3, n) (the control loop's call)."""
+        if not -1e-9 <= t <= self.duration + 1e-9:  # also refuses NaN
+            raise ValueError(f"t: must lie in [0, T] = [0, {self.duration:.6g}], got {t!r}")
+        z, rate = self.phase(np.array([t]))
+        rows = self.phase_rows(z)[:, 0]
+        return rows * (rate[0] ** np.arange(3))[:, None]
+
+    def expand(self, rows: NDArray) -> NDArray:
+        """Per-DoF rows (..., n) to ``rows kron I_d``, shape (..., d, n d)."""
+        d = self.n_dof
+        out = np.zeros(rows.shape[:-1] + (d, rows.shape[-1] * d))
+        for i in range(d):
+            out[..., i, i::d] = rows
+        return out
+
+    def trajectory(self, w: ArrayLike, t: ArrayLike, derivative: int = 0) -> NDArray:
+        """``Phi(t) w`` (or a derivative) for stacked weights (n d,), shape (T, d)."""
+        return self.rows(t, derivative) @ np.asarray(w, dtype=float).reshape(self.n_basis, self.n_dof)
+
+
+@dataclass(frozen=True)
+class FTModel:
+    """A learned full-trajectory ProMP; implements :class:`~kp_promp.skill.SkillModel`.
+
+    Attributes
+    ----------
+    timing : Timing
+        Mean segment durations (pick, place) and the rest at the grasp.
+    frames : tuple of str
+    gripper : tuple of str
+        Gripper state at each event.
+    mixture_weights : ndarray (C,)
+    components : dict
+        ``components[frame][c]``: weight Gaussian (3 n,) and one orientation per event.
+    n_basis : int
+    regularization : Regularization
+    sources : tuple of str
+    """
+
+    timing: Timing
+    frames: tuple[str, ...]
+    gripper: tuple[str, ...]
+    mixture_weights: NDArray
+    components: Mapping[str, tuple[FrameComponent, ...]]
+    n_basis: int = N_RBF
+    regularization: Regularization = field(default_factory=Regularization)
+    sources: tuple[str, ...] = ()
+
+    @property
+    def n_key_positions(self) -> int:
+        """Number of events (knots): what the controller counts as key positions."""
+        return self.timing.durations.size + 1
+
+    @cached_property
+    def basis(self) -> RBFBasis:
+        return RBFBasis(self.timing.durations, self.n_basis)
+
+    def frame_poses(self, poses: Mapping[str, Pose]) -> dict[str, Pose]:
+        """The pose of every model frame (base is the identity); refuses missing ones."""
+        missing = [f for f in self.frames if f != BASE and f not in poses]
+        if missing:
+            raise ValueError(f"frame poses: the model needs the pose of {missing} "
+                             f"(it was learned in {list(self.frames)})")
+        return {f: Pose.identity() if f == BASE else poses[f] for f in self.frames}
+
+    def _component(self, context: ArrayLike | None, component: int | None) -> int:
+        if context is not None and np.size(context) != 0:
+            raise ValueError("context: the FT model was learned without context")
+        if component is None:
+            return int(np.argmax(self.mixture_weights))
+        if not 0 <= component < self.mixture_weights.size:
+            raise ValueError(f"component: must be in 0..{self.mixture_weights.size - 1}, got {component!r}")
+        return component
+
+    def _local_information(self, frame: str, component: int) -> Information:
+        cache = self.__dict__.setdefault("_information_cache", {})
+        if (frame, component) not in cache:
+            cache[frame, component] = Information.of(self.components[frame][component].weights)
+        return cache[frame, component]
+
+    def weight_distribution(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
+                            component: int | None = None) -> Gaussian:
+        """Weights in the base frame, fused over the frames (eq. 6); by default the most probable component."""
+        c = self._component(context, component)
+        poses = self.frame_poses(poses)
+        if len(poses) == 1:
+            name, pose = next(iter(poses.items()))
+            return self.components[name][c].weights.affine(*rbf_frame_affine(pose, self.n_basis))
+        fused = []
+        for name, pose in poses.items():
+            local = self._local_information(name, c)
+            rotation, offset = rbf_frame_affine(pose, self.n_basis)
+            precision = rotation @ local.precision @ rotation.T  # of w_base = Rbar w_M + tbar
+            fused.append(Information(precision, rotation @ local.vector + precision @ offset))
+        return sum(fused[1:], fused[0]).gaussian()
+
+    def key_orientations(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
+                         component: int | None = None,
+                         initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]:
+        """Per event the orientation Gaussian in the base frame, fused over the frames (IV-B)."""
+        c = self._component(context, component)
+        means, covariances = [], []
+        for name, pose in self.frame_poses(poses).items():
+            local = self.components[name][c].orientations
+            r = pose.rotation
+            means.append(quat.multiply(pose.orientation, np.array([o.mean for o in local])))
+            covariances.append(r @ np.array([o.covariance for o in local]) @ r.T)
+        fused = fuse_orientations(np.stack(means, axis=1), np.stack(covariances, axis=1),
+                                  initial=np.array([o.mean for o in initial]) if initial else None)
+        return tuple(OrientationGaussian(m, s) for m, s in zip(*fused))
+
+    def mean_trajectory(self, t: ArrayLike, poses: Mapping[str, Pose], derivative: int = 0) -> NDArray:
+        """Mean position (or derivative) in the base frame at times (T,), shape (T, 3)."""
+        return self.basis.trajectory(self.weight_distribution(poses).mean, t, derivative)
+
+
+def _check_frames(demonstrations: Sequence[TrajectoryDemonstration], frames: Sequence[str] | None) -> tuple[str, ...]:
+    if frames is None:
+        frames = sorted(set.intersection(*(set(d.frames) for d in demonstrations)) - {BASE})
+    chosen = tuple(dict.fromkeys([BASE, *frames]))
+    for demo in demonstrations:
+        missing = [f for f in chosen if f != BASE and f not in demo.frames]
+        if missing:
+            raise ValueError(f"{demo.source}: frame(s) {missing} missing (it has {sorted(demo.frames)})")
+    return chosen
+
+
+def _to_frame(weights: NDArray, pose: Pose, n_basis: int) -> NDArray:
+    rotation, offset = rbf_frame_affine(pose, n_basis)
+    return (weights - offset) @ rotation
+
+
+def learn_ft(demonstrations: Sequence[TrajectoryDemonstration], *, frames: Sequence[str] | None = None,
+             components: int = 1, regularization: Regularization = Regularization(), n_basis: int = N_RBF,
+             idle_speed: float = IDLE_SPEED, seed: int = 0) -> FTModel:
+    """Learn the FT baseline from full-trajectory demonstrations (see the module docstring).
+
+    Parameters
+    ----------
+    demonstrations : sequence of TrajectoryDemonstration
+        Each with a grasp and a release.
+    frames : sequence of str, optional
+        Task frames besides the base; by default every frame all demonstrations carry.
+    components : int
+        Mixture components (eq. 4), one per mode of the task (e.g. two boxes).
+    regularization : Regularization
+        Covariance prior; ``position_std`` applies to every weight, ``orientation_std`` to
+        the orientations.
+    idle_speed : float
+        Speed threshold (m/s) of the idle cut.
+    seed : int
+        Seeds the mixture's EM.
+    """
+    if not demonstrations:
+        raise ValueError("demonstrations: the list is empty (need at least one demonstration)")
+    if isinstance(components, bool) or int(components) != components or not 1 <= components <= len(demonstrations):
+        raise ValueError(f"components: must be an integer in 1..{len(demonstrations)}, got {components!r}")
+    chosen = _check_frames(demonstrations, frames)
+    cuts = [segment(d, idle_speed) for d in demonstrations]
+    knots = np.array([d.time[list(c.indices)] for d, c in zip(demonstrations, cuts)])  # (K, 3)
+    base = np.array([trajectory_weights(_phase(d.time[c.start:c.end + 1], k), d.positions[c.start:c.end + 1],
+                                        n_basis) for d, c, k in zip(demonstrations, cuts, knots)])
+    frame_weights = {name: base if name == BASE else np.array(
+        [_to_frame(w, d.frames[name], n_basis) for w, d in zip(base, demonstrations)]) for name in chosen}
+    prior = np.full(n_basis * N_DOF, regularization.position_std)
+    responsibilities = responsibilities_of(_clustering_features(frame_weights, n_basis), int(components), prior,
+                                           regularization.strength, seed)
+    model_components = {}
+    for name in chosen:
+        mixture = fit_mixture(frame_weights[name], responsibilities, prior, regularization.strength)
+        quaternions = np.array([quat.multiply((Pose.identity() if name == BASE else d.frames[name].inverse())
+                                              .orientation, d.orientations[list(c.indices)])
+                                for d, c in zip(demonstrations, cuts)])  # (K, 3, 4)
+        model_components[name] = tuple(
+            FrameComponent(gaussian, tuple(OrientationGaussian.fit(quaternions[:, n], regularization.orientation_std,
+                                                                   regularization.strength, responsibilities[:, c])
+                                           for n in range(quaternions.shape[1])))
+            for c, gaussian in enumerate(mixture.components))
+    timing = Timing(np.mean(np.diff(knots, axis=1), axis=0), rest_knots=(1,))
+    return FTModel(timing, chosen, GRIPPER, mixture.weights, model_components, n_basis, regularization,
+                   tuple(d.source for d in demonstrations))
