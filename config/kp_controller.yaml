@@ -14,6 +14,8 @@ kp_controller:
     start_state_timeout: 0.5
     # s after which an object pose counts as stale (kept, and reported)
     object_pose_timeout: 0.5
+    # s: low-pass filter of the object poses (camera noise); 0: none
+    pose_filter_time_constant: 0.1
     # publish ~/reference every n-th cycle
     reference_divider: 10
     # K of eq. 7 (1/s^2)

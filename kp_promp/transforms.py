@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 from kp_promp import quaternion as quat
 from kp_promp.validation import finite_array
 
-__all__ = ["Pose", "QUATERNION_NORM_TOLERANCE", "interpolate", "unit_quaternion"]
+__all__ = ["Pose", "PoseFilter", "QUATERNION_NORM_TOLERANCE", "interpolate", "unit_quaternion"]
 
 #: A quaternion whose norm is further than this from 1 is refused, not normalised.
 QUATERNION_NORM_TOLERANCE = 1e-3
@@ -117,3 +117,28 @@ def interpolate(start: Pose, end: Pose, s: float) -> Pose:
     s = min(max(float(s), 0.0), 1.0)
     turn = quat.exp(s * quat.relative_rotvec(start.orientation, end.orientation))
     return Pose(start.position + s * (end.position - start.position), quat.multiply(turn, start.orientation))
+
+
+class PoseFilter:
+    """First-order low-pass filter of a pose stream (a camera's estimates of an object).
+
+    ``x <- x + alpha (z - x)`` with ``alpha = 1 - exp(-dt / time_constant)``: linear in the
+    position, along the shortest rotation in the orientation. A ``time_constant`` of 0
+    passes the poses through; a sample older than the last one is ignored.
+    """
+
+    def __init__(self, time_constant: float):
+        if not (np.isfinite(time_constant) and time_constant >= 0.0):
+            raise ValueError(f"time_constant: must be >= 0 s, got {time_constant!r}")
+        self.time_constant = float(time_constant)
+        self.pose: Pose | None = None
+        self.stamp = -np.inf
+
+    def update(self, pose: Pose, stamp: float) -> Pose:
+        """Filter a new sample taken at ``stamp`` (s); returns the filtered pose."""
+        if self.pose is None or self.time_constant == 0.0:
+            self.pose, self.stamp = pose, stamp
+        elif stamp > self.stamp:
+            alpha = 1.0 - np.exp(-(stamp - self.stamp) / self.time_constant)
+            self.pose, self.stamp = interpolate(self.pose, pose, alpha), stamp
+        return self.pose

@@ -31,3 +31,23 @@ def test_small_and_half_turn_angles():
     for angle in (np.pi, np.pi - 1e-6):
         matrix = Rotation.from_rotvec([0.0, angle, 0.0]).as_matrix()
         assert same_rotation(quat.from_matrix(matrix), Rotation.from_matrix(matrix).as_quat(), atol=1e-9)
+
+
+def test_pose_filter_smooths_noise_and_follows_motion():
+    from kp_promp.transforms import Pose, PoseFilter
+    rng = np.random.default_rng(3)
+    pose_filter = PoseFilter(0.1)
+    raw, filtered = [], []
+    for k in range(300):  # 10 s at 30 Hz: still, then moving at 5 cm/s
+        t = k / 30.0
+        true = np.array([0.5 + 0.05 * max(t - 5.0, 0.0), -0.3, 0.0])
+        noisy = Pose(true + rng.normal(scale=0.002, size=3), quat.exp(rng.normal(scale=0.01, size=3)))
+        out = pose_filter.update(noisy, t)
+        if 2.0 < t < 5.0:
+            raw.append(noisy.position - true)
+            filtered.append(out.position - true)
+        if t > 8.0:  # a first-order filter lags a ramp by speed * time constant
+            np.testing.assert_allclose(out.position[0], true[0] - 0.05 * 0.1, atol=2.5e-3)
+    # white noise through x += a (z - x): std ratio sqrt(a / (2 - a)) = 0.40 for a = 1 - e^(-1/3)
+    assert np.std(filtered) < 0.5 * np.std(raw)
+    assert pose_filter.update(Pose(np.zeros(3), np.array([0, 0, 0, 1.0])), 1.0) is out, "old samples are ignored"

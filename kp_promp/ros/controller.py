@@ -42,7 +42,7 @@ from kp_promp.robot import BASE_FRAME, PandaModel
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
                                  pose_from_msg, pose_to_msg, run_node)
 from kp_promp.skill import ControllerGains, SkillController
-from kp_promp.transforms import Pose
+from kp_promp.transforms import Pose, PoseFilter
 
 __all__ = ["PARAMETERS", "ControllerNode", "main"]
 
@@ -55,6 +55,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "start_state_timeout": (0.5, "s: ~/start needs a joint state at most this old (a waiting lockstep sim "
                                  "republishes every 0.2 s)"),
     "object_pose_timeout": (0.5, "s after which an object pose counts as stale (kept, and reported)"),
+    "pose_filter_time_constant": (0.1, "s: low-pass filter of the object poses (camera noise); 0: none"),
     "reference_divider": (10, "publish ~/reference every n-th cycle"),
     "stiffness": (_GAINS.stiffness, "K of eq. 7 (1/s^2)"),
     "damping": (-1.0, "D of eq. 7 (1/s); negative: critical, 2 sqrt(K)"),
@@ -95,7 +96,8 @@ class ControllerNode(Node):
         self.model: KPModel | None = None
         self.skill: SkillController | None = None
         self._joint_state = None  # (ArmState, steady receive time, header stamp)
-        self._poses: dict[str, tuple[Pose, float]] = {}  # pose, capture stamp (s)
+        self._poses: dict[str, tuple[Pose, float]] = {}  # filtered pose, capture stamp (s)
+        self._filters: dict[str, PoseFilter] = {}
         self._last_stamp: float | None = None
         self._cycles = 0
         self._stale_reported: set[str] = set()
@@ -138,7 +140,10 @@ class ControllerNode(Node):
         except ValueError as error:
             self._log.warn(f"pose_{name}", f"ignored a pose of {name}: {error}")
             return
-        self._poses[name] = (pose, message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
+        stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+        if name not in self._filters:
+            self._filters[name] = PoseFilter(self.get_parameter("pose_filter_time_constant").value)
+        self._poses[name] = (self._filters[name].update(pose, stamp), stamp)
         self._stale_reported.discard(name)
         if self.skill is not None:
             try:

@@ -1,0 +1,16 @@
+# Defaults of mcap_recorder (see kp_promp/ros/mcap_recorder.py).
+# Use: mcap_recorder --ros-args --params-file config/mcap_recorder.yaml
+mcap_recorder:
+  ros__parameters:
+    # "*.mcap": one file; otherwise a directory that receives a rosbag2 bag directory
+    # rosbag2_YYYY_MM_DD-HH_MM_SS/ (<name>_0.mcap + metadata.yaml). "": the current directory.
+    output: ""
+    # topics to record; leave unset (commented) to record every topic discovered. Example:
+    # topics: ["/joint_states", "/drill/pose", "/effort_controller/commands", "/kp_recorder/events"]
+    exclude_regex: ""            # topics matching this (re.search) are not recorded
+    compression: "zstd"          # zstd | lz4 | none (none is rosbag2's default)
+    chunk_size: 786432           # bytes of uncompressed chunk (rosbag2's default, 768 KiB)
+    queue_depth: 1000            # subscription history: absorbs pauses of the recorder without loss
+    discovery_period: 0.5        # seconds between searches for new topics
+    flush_period: 5.0            # close a chunk at least this often (s) so a crash loses little; 0: when full
+    use_sim_time: false          # true: log times from /clock, recording starts at the first /clock
