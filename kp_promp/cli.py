@@ -30,12 +30,8 @@ def read_key_positions(path: str | Path) -> np.ndarray:
     """Key positions (N, d) from JSON: a demonstration document, ``{"key_positions": [[...]]}``
     or a plain list of positions."""
     from kp_promp.demonstration import DEMONSTRATION_FORMAT, Demonstration
-    try:
-        document = json.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as error:
-        raise ValueError(f"{path}: cannot read ({error.strerror})") from None
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: not valid JSON ({error.msg} at line {error.lineno})") from None
+    from kp_promp.documents import read_json
+    document = read_json(path)
     if isinstance(document, dict) and document.get("format") == DEMONSTRATION_FORMAT:
         return Demonstration.from_document(document, str(path)).key_positions
     positions = document.get("key_positions") if isinstance(document, dict) else document

@@ -10,86 +10,23 @@ every error names the file and the field.
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import tempfile
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
+from kp_promp.documents import atomic_write_json, read_json, validate_document
 from kp_promp.transforms import Pose
 
-__all__ = ["DEMONSTRATION_FORMAT", "DEMONSTRATION_VERSION", "Demonstration", "KeyPose", "atomic_write_json",
-           "check_consistent", "load_demonstrations"]
+__all__ = ["DEMONSTRATION_FORMAT", "DEMONSTRATION_VERSION", "Demonstration", "KeyPose", "check_consistent",
+           "load_demonstrations"]
 
 DEMONSTRATION_FORMAT = "kp_promp/demonstration"
 DEMONSTRATION_VERSION = 1
 GRIPPER_STATES = ("open", "closed")
-
-
-@lru_cache(maxsize=None)
-def _validator(name: str):
-    import jsonschema
-    from msg_schemas import load_schema
-    schema = load_schema(name)
-    jsonschema.Draft202012Validator.check_schema(schema)
-    return jsonschema.Draft202012Validator(schema)
-
-
-def validate_document(document: object, schema: str, source: str) -> None:
-    """Raise ``ValueError`` naming ``source`` and the JSON path of the first error."""
-    errors = sorted(_validator(schema).iter_errors(document), key=lambda e: list(e.absolute_path))
-    if errors:
-        first = errors[0]
-        more = f" (and {len(errors) - 1} more errors)" if len(errors) > 1 else ""
-        raise ValueError(f"{source}: {first.json_path}: {first.message}{more}")
-    bad = _first_non_finite(document)
-    if bad is not None:
-        raise ValueError(f"{source}: {bad}: not a finite number")
-
-
-def _first_non_finite(node: object, path: str = "$") -> str | None:
-    """JSON path of the first NaN or infinity (Python's json accepts them)."""
-    if isinstance(node, float) and not math.isfinite(node):
-        return path
-    if isinstance(node, dict):
-        items = ((f"{path}.{k}", v) for k, v in node.items())
-    elif isinstance(node, list):
-        items = ((f"{path}[{i}]", v) for i, v in enumerate(node))
-    else:
-        return None
-    return next((bad for p, v in items if (bad := _first_non_finite(v, p)) is not None), None)
-
-
-def atomic_write_json(path: str | os.PathLike, document: dict) -> Path:
-    """Write JSON to ``path`` atomically: a temporary file in the same folder, fsync, rename.
-
-    A crash leaves either the old file or the new one, never half a file.
-    """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            json.dump(document, stream, indent=1, allow_nan=False)
-            stream.write("\n")
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    directory = os.open(target.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory)  # make the rename itself durable
-    finally:
-        os.close(directory)
-    return target
 
 
 @dataclass(frozen=True)
@@ -159,16 +96,7 @@ class Demonstration:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demonstration:
         """Read and validate one demonstration file."""
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as error:
-            raise ValueError(f"{path}: cannot read ({error.strerror})") from None
-        try:
-            document = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path}: not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})") \
-                from None
-        return cls.from_document(document, str(path))
+        return cls.from_document(read_json(path), str(path))
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write atomically (see :func:`atomic_write_json`)."""

@@ -30,7 +30,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.basis import OptimalBasis
-from kp_promp.demonstration import Demonstration, atomic_write_json, check_consistent, validate_document
+from kp_promp.demonstration import Demonstration, check_consistent
+from kp_promp.documents import atomic_write_json, parse_json, read_json, validate_document
 from kp_promp import quaternion as quat
 from kp_promp.distribution import Gaussian, Information, Mixture, fit_mixture, responsibilities_of
 from kp_promp.frames import BASE, frame_affine, information_to_base, to_frame
@@ -322,23 +323,14 @@ class KPModel:
 
     @classmethod
     def from_json(cls, text: str, source: str = "<model>") -> KPModel:
-        try:
-            document = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{source}: not valid JSON ({error.msg} at line {error.lineno}, "
-                             f"column {error.colno})") from None
-        return cls.from_document(document, source)
+        return cls.from_document(parse_json(text, source), source)
 
     def save(self, path: str | os.PathLike) -> Path:
         return atomic_write_json(path, self.to_document())
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> KPModel:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as error:
-            raise ValueError(f"{path}: cannot read ({error.strerror})") from None
-        return cls.from_json(text, str(path))
+        return cls.from_document(read_json(path), str(path))
 
 
 def _positive_definite(value: object, name: str, dim: int) -> NDArray:

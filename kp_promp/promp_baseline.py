@@ -35,8 +35,9 @@ Weights (:func:`trajectory_weights`)
     al.). Its EM ``ProMP.imitate`` is not used: it builds dense (3 T) x (3 T) matrices
     per demonstration (T samples: 450 MB for a 25 s demonstration at 100 Hz) and has no
     covariance prior. The weight Gaussian is instead the sample mean and covariance plus
-    the same prior as KP, ``Sigma = S + strength diag(std^2)`` with the key-position
-    standard deviation for every weight (:class:`~kp_promp.model.Regularization`).
+    the same prior as KP, ``Sigma = S + strength (diag(std^2) + isotropy Iso(S))`` with the
+    key-position standard deviation for every weight and every weight's 3-D block spread
+    isotropically (:class:`~kp_promp.model.Regularization`, :mod:`kp_promp.distribution`).
 
 Frames (eq. 6)
     Normalised RBFs sum to one at every phase, so ``R y(t) + p = sum_i psi_i(t) (R w_i + p)``:
@@ -71,7 +72,7 @@ from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 
 __all__ = ["FTModel", "GRIPPER_CHANGE", "IDLE_SPEED", "N_RBF", "RBFBasis", "Segmentation", "TrajectoryDemonstration",
-           "learn_ft", "rbf_frame_affine", "segment", "trajectory_weights"]
+           "gripper_events", "learn_ft", "rbf_frame_affine", "segment", "trajectory_weights"]
 
 #: RBFs of the paper's FT baseline, split evenly between the pick and the place.
 N_RBF = 24
@@ -439,7 +440,8 @@ def learn_ft(demonstrations: Sequence[TrajectoryDemonstration], *, frames: Seque
                                            regularization.strength, seed)
     model_components = {}
     for name in chosen:
-        mixture = fit_mixture(frame_weights[name], responsibilities, prior, regularization.strength)
+        mixture = fit_mixture(frame_weights[name], responsibilities, prior, regularization.strength,
+                              regularization.isotropy, n_basis)
         quaternions = np.array([quat.multiply((Pose.identity() if name == BASE else d.frames[name].inverse())
                                               .orientation, d.orientations[list(c.indices)])
                                 for d, c in zip(demonstrations, cuts)])  # (K, 3, 4)

@@ -124,7 +124,8 @@ class PoseFilter:
 
     ``x <- x + alpha (z - x)`` with ``alpha = 1 - exp(-dt / time_constant)``: linear in the
     position, along the shortest rotation in the orientation. A ``time_constant`` of 0
-    passes the poses through; a sample older than the last one is ignored.
+    passes the poses through. A repeated stamp is ignored; a stamp earlier than the last
+    one (time went back: a simulation was reset, a bag restarted) restarts the filter.
     """
 
     def __init__(self, time_constant: float):
@@ -136,7 +137,7 @@ class PoseFilter:
 
     def update(self, pose: Pose, stamp: float) -> Pose:
         """Filter a new sample taken at ``stamp`` (s); returns the filtered pose."""
-        if self.pose is None or self.time_constant == 0.0:
+        if self.pose is None or self.time_constant == 0.0 or stamp < self.stamp:
             self.pose, self.stamp = pose, stamp
         elif stamp > self.stamp:
             alpha = 1.0 - np.exp(-(stamp - self.stamp) / self.time_constant)

@@ -118,11 +118,24 @@ class DrillCamera:
         while self._pending and t + 1e-9 >= self._pending[0][0]:
             self._delivered.append(self._pending.popleft()[1])
 
+    def prime(self, t: float, drill: Pose, drill_com: NDArray, hand_position: NDArray,
+              hand_rotation: NDArray) -> None:
+        """At a reset: deliver at once one estimate of the (still) scene, stamped ``t``.
+
+        A camera that was already running has seen the scene before the episode starts; a
+        lockstep sim waits for its controller, which waits for a first pose. No drop-out
+        (the field of view still applies).
+        """
+        self._capture(t, drill, drill_com, hand_position, hand_rotation, allow_dropout=False)
+        while self._pending:
+            self._delivered.append(self._pending.popleft()[1])
+        self._next_capture = t + self._period
+
     def _capture(self, t: float, drill: Pose, drill_com: NDArray, hand_position: NDArray,
-                 hand_rotation: NDArray) -> None:
+                 hand_rotation: NDArray, allow_dropout: bool = True) -> None:
         self.stats.captured += 1
         config = self.config
-        if config.dropout > 0.0 and self._rng.random() < config.dropout:
+        if allow_dropout and config.dropout > 0.0 and self._rng.random() < config.dropout:
             self.stats.dropped += 1
             return
         if config.fov_check and not self.in_view(drill_com, hand_position, hand_rotation):

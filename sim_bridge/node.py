@@ -285,8 +285,6 @@ class SimBridgeNode(Node):
             self.scene.set_hand_wrench(np.zeros(3))
             self._inputs.wrench_active = False
         self._publish(self.scene.step(torque))
-        for measurement in self.scene.camera_measurements():
-            self._drill_pub.publish(_pose_message(measurement.stamp, measurement.pose))
         if self._truth_period is not None and self.scene.time + 1e-9 >= self._next_truth:
             self._next_truth = self.scene.time + self._truth_period
             self._publish_ground_truth()
@@ -311,6 +309,8 @@ class SimBridgeNode(Node):
                                                               state.effort.tolist())
         self._joint_pub.publish(message)
         self._clock_pub.publish(Clock(clock=stamp))
+        for measurement in self.scene.camera_measurements():  # delivered since the last state
+            self._drill_pub.publish(_pose_message(measurement.stamp, measurement.pose))
         self._last_step_wall = time.monotonic()
 
     def _republish(self) -> None:

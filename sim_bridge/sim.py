@@ -173,7 +173,14 @@ class PandaScene:
         self.brake(False)
         self.camera = DrillCamera(self.camera_config, np.random.default_rng((self.seed, 1)))
         mujoco.mj_forward(model, data)
+        self.camera.prime(data.time, *self._camera_view())
         return self.state()
+
+    def _camera_view(self) -> tuple[Pose, NDArray, NDArray, NDArray]:
+        """What the camera model needs: drill pose, its centre of mass, the hand's pose."""
+        data = self.data
+        return (self.drill_pose(), data.xipos[self._drill_body].copy(), data.xpos[self._hand_body].copy(),
+                data.xmat[self._hand_body].reshape(3, 3).copy())
 
     def _set_free_pose(self, pose: Pose) -> None:
         address = self._drill_qpos
@@ -205,8 +212,7 @@ class PandaScene:
             data.mocap_pos[self._pusher_mocap] = self._push.position(data.time + self.control_period)
         mujoco.mj_step(self.model, data, nstep=self.substeps)
         if self.camera.due(data.time):
-            self.camera.update(data.time, self.drill_pose(), data.xipos[self._drill_body].copy(),
-                               data.xpos[self._hand_body].copy(), data.xmat[self._hand_body].reshape(3, 3).copy())
+            self.camera.update(data.time, *self._camera_view())
         return self.state()
 
     def gripper(self, grasp: bool) -> None:

@@ -50,7 +50,7 @@ class Publisher:
         message.velocity = [0.0] * 9
         self.joint_pub.publish(message)
         pose = PoseStamped()
-        pose.header.frame_id = "panda_link0"
+        pose.header.frame_id, pose.header.stamp = "panda_link0", message.header.stamp
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = DRILL[0]
         o = pose.pose.orientation
         o.x, o.y, o.z, o.w = DRILL[1]

@@ -89,15 +89,17 @@ def test_lockstep_runs_are_bit_identical_over_dds(ros, launch):
         poses.clear()
         driver.run(ros.executor, steps=600)
         ros.spin_for(0.3)  # the last camera frames
+        # (the estimate a reset delivers at once, stamped 0, may arrive before or after the clear)
         runs.append(([np.concatenate([[s.time], s.position, s.velocity, s.effort]) for s in driver.states],
                      [(p.header.stamp.sec, p.header.stamp.nanosec, p.pose.position.x, p.pose.orientation.w)
-                      for p in poses]))
+                      for p in poses if (p.header.stamp.sec, p.header.stamp.nanosec) != (0, 0)]))
         assert {p.header.frame_id for p in poses} == {"panda_link0"}
     (states_a, poses_a), (states_b, poses_b) = runs
     assert len(states_a) >= 600 and np.array_equal(np.array(states_a), np.array(states_b))
     assert poses_a == poses_b and 10 < len(poses_a) < 0.6 * 30  # 0.6 s at 30 Hz, 20 % dropped
     # and the same as PandaScene in this process, bit for bit
     scene = PandaScene("handover", seed=3, camera=CameraConfig(dropout=0.2))
+    assert [m.stamp for m in scene.camera_measurements()] == [0.0], "a reset delivers one estimate at once"
     for row in states_a:
         state = scene.step(pd_policy(scene.state()))
         assert state.time == pytest.approx(row[0], abs=1e-9)  # stamps are whole nanoseconds

@@ -20,17 +20,18 @@ from typing import Callable, Mapping
 import numpy as np
 import rclpy
 from geometry_msgs.msg import Pose as PoseMsg
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from kp_promp.robot import ARM_JOINTS, FINGER_JOINTS
+from kp_promp.robot import ARM_JOINTS, BASE_FRAME, FINGER_JOINTS
 from kp_promp.transforms import Pose
 
 __all__ = ["LATCHED", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state", "declare_parameters",
-           "pose_from_msg", "pose_to_msg", "run_node"]
+           "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
 
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -79,6 +80,16 @@ def pose_from_msg(message: PoseMsg, name: str = "pose") -> Pose:
     """Validated :class:`Pose` (finite, unit quaternion) from a geometry_msgs/Pose."""
     p, o = message.position, message.orientation
     return Pose.create([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], name)
+
+
+def frame_pose_from_msg(message: PoseStamped, frame: str) -> Pose:
+    """The pose of task frame ``frame`` from a PoseStamped in the base frame, validated.
+
+    Raises ``ValueError`` for another ``frame_id`` (there is no tf here) or a bad pose.
+    """
+    if message.header.frame_id not in ("", BASE_FRAME):
+        raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
+    return pose_from_msg(message.pose, f"/{frame}/pose")
 
 
 def pose_to_msg(pose: Pose) -> PoseMsg:

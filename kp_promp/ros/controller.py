@@ -3,7 +3,8 @@
 Interface (names relative to the node, ``kp_controller``)
 ---------------------------------------------------------
 srv ``~/start``   std_srvs/Trigger: begin, once there is a model, a joint state younger than
-                  ``start_state_timeout`` and a pose of every task frame of the model.
+                  ``start_state_timeout`` and a pose of every task frame of the model stamped
+                  at most ``object_pose_timeout`` before it.
 srv ``~/stop``    std_srvs/Trigger: stop commanding.
 pub ``/effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (Nm), gravity
                   excluded, one per new joint state while running. Never non-finite, always
@@ -40,7 +41,7 @@ from std_srvs.srv import SetBool, Trigger
 from kp_promp.model import KPModel
 from kp_promp.robot import BASE_FRAME, PandaModel
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
-                                 pose_from_msg, pose_to_msg, run_node)
+                                 frame_pose_from_msg, pose_to_msg, run_node)
 from kp_promp.skill import ControllerGains, SkillController
 from kp_promp.transforms import Pose, PoseFilter
 
@@ -99,6 +100,7 @@ class ControllerNode(Node):
         self._poses: dict[str, tuple[Pose, float]] = {}  # filtered pose, capture stamp (s)
         self._filters: dict[str, PoseFilter] = {}
         self._last_stamp: float | None = None
+        self._last_cycle = 0.0  # steady time of the last cycle: the watchdog's reference
         self._cycles = 0
         self._stale_reported: set[str] = set()
         self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", RELIABLE)
@@ -134,9 +136,7 @@ class ControllerNode(Node):
 
     def _on_pose(self, name: str, message: PoseStamped) -> None:
         try:
-            if message.header.frame_id not in ("", BASE_FRAME):
-                raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
-            pose = pose_from_msg(message.pose, f"/{name}/pose")
+            pose = frame_pose_from_msg(message, name)
         except ValueError as error:
             self._log.warn(f"pose_{name}", f"ignored a pose of {name}: {error}")
             return
@@ -167,7 +167,7 @@ class ControllerNode(Node):
     def _cycle(self, state, stamp) -> None:
         """One control cycle for a new joint state: command, gripper, reference, end."""
         dt = self.get_parameter("control_period").value if self._last_stamp is None else state.stamp - self._last_stamp
-        self._last_stamp = state.stamp
+        self._last_stamp, self._last_cycle = state.stamp, time.monotonic()
         result = self.skill.step(state.q, state.dq, dt)
         if result.torque is None:
             self._log.warn("refused", f"no command: {result.reason}")
@@ -195,6 +195,7 @@ class ControllerNode(Node):
             state, received, _ = self._joint_state
             if time.monotonic() - received > self.get_parameter("start_state_timeout").value:
                 raise ValueError(f"the latest joint state is {time.monotonic() - received:.2f} s old")
+            self._check_fresh_poses(state.stamp)
             skill = SkillController(self.model, self.gains, self.robot, dt=self.get_parameter("control_period").value)
             events = skill.start(state.q, state.dq, self._current_poses())
         except ValueError as error:
@@ -221,6 +222,21 @@ class ControllerNode(Node):
 
     # -- helpers ---------------------------------------------------------------------------
 
+    def _check_fresh_poses(self, now: float) -> None:
+        """Refuse to start on a missing, old, or pre-reset (later than ``now``) object pose."""
+        timeout = self.get_parameter("object_pose_timeout").value
+        for name in self.model.frames:
+            if name == "base":
+                continue
+            if name not in self._poses:
+                raise ValueError(f"no pose of {name} received on /{name}/pose")
+            age = now - self._poses[name][1]
+            # a pose may be a little ahead of the joint state (another topic); far ahead it is
+            # from before a reset of the clock
+            if not -0.1 <= age <= timeout:
+                raise ValueError(f"the pose of {name} is stamped {age:.3f} s before the joint state (needs -0.1 to "
+                                 f"{timeout} s; far negative: from before a reset)")
+
     def _current_poses(self) -> dict[str, Pose]:
         return {name: pose for name, (pose, _) in self._poses.items()}
 
@@ -228,7 +244,7 @@ class ControllerNode(Node):
         """Stop on stale joint states; report stale object poses (kept) once."""
         if self.skill is None:
             return
-        age = time.monotonic() - self._joint_state[1]
+        age = time.monotonic() - self._last_cycle
         if age > self.get_parameter("joint_state_timeout").value:
             self._finish("stopped", f"no new joint state for {age:.2f} s: stopped commanding")
             return

@@ -71,15 +71,14 @@ def _log(message: str) -> None:
 class Demo:
     """The processes and the client of one demo session."""
 
-    def __init__(self, out: Path, teach_seed: int, sim_seed: int):
+    def __init__(self, out: Path, teach_seed: int, sim_seed: int, components: int):
         self.out = out
         self.supervisor = Supervisor(output=None, log_dir=out / "logs")
         self.teach_seed = teach_seed
         demo_dir = str(out / "demos")
         self.supervisor.start("sim_bridge", NodeSpec("sim_bridge", {"mode": "lockstep", "seed": sim_seed}))
         self.supervisor.start("kp_recorder", NodeSpec("kp_recorder", {"demo_dir": demo_dir}))
-        # the demonstration presets alternate the two boxes: two mixture components (eq. 4)
-        self.supervisor.start("kp_learner", NodeSpec("kp_learner", {"demo_dir": demo_dir, "components": 2,
+        self.supervisor.start("kp_learner", NodeSpec("kp_learner", {"demo_dir": demo_dir, "components": components,
                                                                     "model_path": str(out / "model.json")}))
         self.supervisor.start("kp_controller", NodeSpec("kp_controller", {"payload_mass": 1.0}))
         self.client = RosClient("kp_promp_demo")
@@ -136,8 +135,8 @@ class Demo:
             raise RuntimeError(f"sim reset failed: {response.message}")
 
     def control(self, scenario: str, timeout: float) -> Path:
+        process, bag = self.record(scenario, RUN_TOPICS)  # first, so the bag holds all the controller sees
         self.reset_sim(scenario)
-        process, bag = self.record(scenario, RUN_TOPICS)
         count = len(self.events)
         # the controller needs a fresh joint state and a drill pose: the lockstep sim republishes
         response = None
@@ -253,13 +252,18 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path |
 
 
 def run_demo(out: Path, teach_scenarios: Sequence[str] = TEACH_SCENARIOS, runs: Sequence[str] = RUN_SCENARIOS,
-             teach_seed: int = 0, sim_seed: int = 0, render: bool = True) -> list[RunResult]:
+             teach_seed: int = 0, sim_seed: int = 0, render: bool = True, components: int = 2) -> list[RunResult]:
+    """The whole demo (see the module docstring); returns the scored runs.
+
+    ``components``: mixture components of the learner; the demonstration presets alternate
+    the two boxes, so the default six demonstrations need two (eq. 4).
+    """
     if out.exists():
         shutil.rmtree(out)
     for folder in ("demos", "bags", "logs", "plots", "render"):
         (out / folder).mkdir(parents=True)
     started = time.monotonic()
-    demo = Demo(out, teach_seed, sim_seed)
+    demo = Demo(out, teach_seed, sim_seed, components)
     results = []
     try:
         demo.teach(teach_scenarios)
@@ -291,12 +295,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--teach", nargs="+", default=list(TEACH_SCENARIOS), help="scenarios to teach")
     parser.add_argument("--runs", nargs="+", default=list(RUN_SCENARIOS), help="scenarios to control")
     parser.add_argument("--seed", type=int, default=0, help="teaching style and sim seed")
+    parser.add_argument("--components", type=int, default=2, help="mixture components of the learner")
     parser.add_argument("--no-render", action="store_true")
     args = parser.parse_args(argv)
     from kp_promp.runtime import single_threaded_blas
     _blas = single_threaded_blas()  # noqa: F841
     try:
-        run_demo(args.out, args.teach, args.runs, args.seed, args.seed, not args.no_render)
+        run_demo(args.out, args.teach, args.runs, args.seed, args.seed, not args.no_render, args.components)
     except (RuntimeError, TimeoutError) as error:
         print(f"demo failed: {error}", file=sys.stderr)
         return 1

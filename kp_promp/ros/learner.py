@@ -35,8 +35,8 @@ from std_srvs.srv import Trigger
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, Regularization, learn
 from kp_promp.robot import BASE_FRAME
-from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, declare_parameters, pose_from_msg,
-                                 pose_to_msg, run_node)
+from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, declare_parameters,
+                                 frame_pose_from_msg, pose_to_msg, run_node)
 from kp_promp.transforms import Pose
 
 __all__ = ["PARAMETERS", "LearnerNode", "main"]
@@ -142,9 +142,7 @@ class LearnerNode(Node):
 
     def _on_frame(self, name: str, message: PoseStamped) -> None:
         try:
-            if message.header.frame_id not in ("", BASE_FRAME):
-                raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
-            pose = pose_from_msg(message.pose, f"/{name}/pose")
+            pose = frame_pose_from_msg(message, name)
         except ValueError as error:
             self._log.warn(f"frame_{name}", f"ignored a pose of {name}: {error}")
             return

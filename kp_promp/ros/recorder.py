@@ -15,8 +15,10 @@ srv ``~/discard_demo`` std_srvs/Trigger: drop the demonstration in progress.
 pub ``~/key_positions`` geometry_msgs/PoseArray (latched): the key poses of the current (or the
                        last finished) demonstration.
 pub ``~/events``       std_msgs/String: one JSON object per service call (``event``, ``ok``,
-                       ``message``, ``demo``, ``key_positions``, ``stamp``), so that a bag of a
-                       teaching session holds the calls.
+                       ``message``, ``demo``, ``key_positions``, ``stamp``; for ``insert_here``
+                       also ``joint_state_stamp`` and ``frame_stamps``, the stamps of the messages
+                       it used), so that a bag of a teaching session holds the calls and can be
+                       replayed exactly.
 sub ``/joint_states``  sensor_msgs/JointState; ``/<frame>/pose`` geometry_msgs/PoseStamped for each
                        name in ``frames`` (best effort, like a camera).
 
@@ -46,10 +48,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from kp_promp.demonstration import Demonstration, KeyPose, atomic_write_json
+from kp_promp.demonstration import Demonstration, KeyPose
+from kp_promp.documents import atomic_write_json
 from kp_promp.robot import BASE_FRAME, PandaModel
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
-                                 pose_from_msg, pose_to_msg, run_node)
+                                 frame_pose_from_msg, pose_to_msg, run_node)
 from kp_promp.transforms import Pose
 
 __all__ = ["PARAMETERS", "RecorderNode", "main"]
@@ -83,7 +86,7 @@ class RecorderNode(Node):
         self.robot = PandaModel()
         self._log = ThrottledLog(self)
         self._joint_state = None  # (ArmState, steady receive time)
-        self._frame_poses: dict[str, tuple[Pose, float]] = {}
+        self._frame_poses: dict[str, tuple[Pose, float, float]] = {}  # pose, receive time, stamp
         self._demo: dict | None = None
         self._demo_start = 0.0
         self._key_pub = self.create_publisher(PoseArray, "~/key_positions", LATCHED)
@@ -109,9 +112,8 @@ class RecorderNode(Node):
 
     def _on_frame(self, name: str, message: PoseStamped) -> None:
         try:
-            if message.header.frame_id not in ("", BASE_FRAME):
-                raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
-            self._frame_poses[name] = (pose_from_msg(message.pose, f"/{name}/pose"), time.monotonic())
+            stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+            self._frame_poses[name] = (frame_pose_from_msg(message, name), time.monotonic(), stamp)
         except ValueError as error:
             self._log.warn(f"frame_{name}", f"ignored a pose of {name}: {error}")
 
@@ -119,9 +121,10 @@ class RecorderNode(Node):
 
     def _answer(self, name: str, handler, response: Trigger.Response) -> Trigger.Response:
         """Run a handler; any refusal becomes an unsuccessful response, never an exception."""
-        before = self._demo
+        before, extra = self._demo, {}
         try:
-            response.message = handler()
+            result = handler()
+            response.message, extra = result if isinstance(result, tuple) else (result, {})
             response.success = True
         except ValueError as error:
             response.success, response.message = False, str(error)
@@ -136,7 +139,7 @@ class RecorderNode(Node):
         event = {"event": name, "ok": response.success, "message": response.message,
                  "demo": None if demo is None else demo["number"],
                  "key_positions": 0 if demo is None else len(demo["keys"]),
-                 "stamp": self.get_clock().now().nanoseconds * 1e-9}
+                 "stamp": self.get_clock().now().nanoseconds * 1e-9, **extra}
         self._event_pub.publish(String(data=json.dumps(event)))
         return response
 
@@ -154,6 +157,10 @@ class RecorderNode(Node):
             raise ValueError("no demonstration in progress: call start_demo first")
         state = self._fresh_joint_state()
         frames = self._fresh_frames() if self._frames_open() else None
+        # the stamps of the messages used make the event reproducible from a bag
+        provenance = {"joint_state_stamp": state.stamp}
+        if frames is not None:
+            provenance["frame_stamps"] = {name: self._frame_poses[name][2] for name in frames}
         position, rotation = self.robot.forward_kinematics(state.q)
         gripper = "closed" if state.finger_width < self.get_parameter("gripper_open_width").value else "open"
         stamp = self.get_clock().now().nanoseconds * 1e-9 - self._demo_start
@@ -166,7 +173,7 @@ class RecorderNode(Node):
         self._journal()
         self._publish_keys()
         p = np.round(position, 4).tolist()
-        return f"key position {len(self._demo['keys'])} at {p} m, gripper {gripper}"
+        return f"key position {len(self._demo['keys'])} at {p} m, gripper {gripper}", provenance
 
     def _finish(self) -> str:
         if self._demo is None:
@@ -215,7 +222,7 @@ class RecorderNode(Node):
         for name in self.frames:
             if name not in self._frame_poses:
                 raise ValueError(f"no pose of frame {name!r} received yet on /{name}/pose")
-            pose, received = self._frame_poses[name]
+            pose, received, _ = self._frame_poses[name]
             if time.monotonic() - received > timeout:
                 raise ValueError(f"the pose of {name!r} is {time.monotonic() - received:.2f} s old (timeout "
                                  f"{timeout} s): is it visible?")

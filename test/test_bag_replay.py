@@ -1,0 +1,141 @@
+"""Behaviour pinned to recorded data: the committed bags of ``bags/`` replayed into the nodes.
+
+``bags/teaching.mcap`` is a teaching session through the simulator's physics (the scripted
+teacher calling the recorder's services), ``bags/teaching/`` the demonstrations the recorder
+wrote and ``bags/model.json`` the model the learner published; ``bags/handover.mcap`` is the
+controller's run of the handover in the lockstep sim. ``tools/make_bags.py`` regenerates them
+(run it when a change of the method changes the model on purpose).
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from kp_promp.demonstration import Demonstration, load_demonstrations
+from kp_promp.model import KPModel, Regularization, learn
+from kp_promp.ros.bag import read_messages
+from kp_promp.ros.common import LATCHED, RELIABLE
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
+#: A replay is exact but for one freedom: in which cycle a camera pose arrives relative to the
+#: joint states (they are different topics). A cycle that fuses a new pose one cycle earlier
+#: or later than the recorded run commands differently, by at most about one torque-rate step
+#: (1 Nm), and the rate limit carries that over the next few cycles; every other command must
+#: be equal to the bit.
+POSE_CYCLE_TOLERANCE = 1.5  # Nm
+
+
+def committed_demonstrations():
+    return load_demonstrations(sorted((BAGS / "teaching").glob("demo_*.json")))
+
+
+def test_learning_from_the_committed_demonstrations_gives_the_committed_model():
+    committed = KPModel.load(BAGS / "model.json")
+    document = json.loads((BAGS / "model.json").read_text())
+    again = learn(committed_demonstrations(), committed.v_max, committed.a_max, frames=["drill"],
+                  components=committed.n_components, regularization=Regularization(**document["regularization"]))
+    expected, produced = committed.to_document(), again.to_document()
+    expected.pop("demonstrations"), produced.pop("demonstrations")
+    assert produced == expected
+
+
+def test_replayed_teaching_session_reproduces_the_demonstrations(ros, launch, tmp_path):
+    demo_dir = tmp_path / "demos"
+    launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={demo_dir}")
+    joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
+    drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
+    assert ros.spin_until(lambda: joints.get_subscription_count() > 0 and drill.get_subscription_count() > 0, 20)
+    recent = {"/joint_states": {}, "/drill/pose": {}}
+    for topic, message, _ in read_messages(BAGS / "teaching.mcap", ["/joint_states", "/drill/pose",
+                                                                    "/kp_recorder/events"]):
+        if topic != "/kp_recorder/events":
+            (joints if topic == "/joint_states" else drill).publish(message)
+            # keyed as the recorder computes a stamp; the sim restarts its clock for every
+            # demonstration, so only the latest message of a stamp counts
+            recent[topic][message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec] = message
+            continue
+        event = json.loads(message.data)
+        if not event["ok"]:
+            continue
+        if event["event"] == "insert_here":  # the recorder used the messages with these stamps
+            used = [(joints, recent["/joint_states"][event["joint_state_stamp"]])]
+            used += [(drill, recent["/drill/pose"][stamp]) for stamp in event.get("frame_stamps", {}).values()]
+            for _ in range(10):  # make sure they are the latest ones when the call arrives
+                for publisher, used_message in used:
+                    publisher.publish(used_message)
+                ros.spin_for(0.01)
+        response = ros.call(Trigger, f"/kp_recorder/{event['event']}")
+        assert response.success, f"{event['event']}: {response.message}"
+    replayed = sorted(demo_dir.glob("demo_*.json"))
+    committed = committed_demonstrations()
+    assert [p.name for p in replayed] == [Path(d.source).name for d in committed]
+    for path, original in zip(replayed, committed):
+        demo = Demonstration.load(path)
+        np.testing.assert_allclose(demo.key_positions, original.key_positions, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(demo.key_orientations, original.key_orientations, rtol=0, atol=1e-9)
+        assert demo.gripper == original.gripper
+        np.testing.assert_array_equal(demo.frames["drill"].position, original.frames["drill"].position)
+        np.testing.assert_array_equal(demo.start_joint_positions, original.start_joint_positions)
+
+
+def recorded_control_run():
+    """Joint states and drill poses (in log order), and the commands of the committed run."""
+    stream, commands = [], []
+    for topic, message, _ in read_messages(BAGS / "handover.mcap", ["/joint_states", "/drill/pose",
+                                                                    "/effort_controller/commands"]):
+        if topic == "/effort_controller/commands":
+            commands.append(np.array(message.data))
+        else:
+            stream.append((topic, message))
+    return stream, commands
+
+
+@pytest.mark.timeout(300)
+def test_replayed_control_run_reproduces_the_commands(ros, launch):
+    controller = launch("kp_controller", "--ros-args", "-p", "payload_mass:=1.0")
+    model = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
+    model.publish(String(data=(BAGS / "model.json").read_text()))
+    joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
+    drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
+    commands = []
+    ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands",
+                                 lambda m: commands.append(np.array(m.data)), RELIABLE)
+    assert ros.spin_until(lambda: joints.get_subscription_count() > 0 and drill.get_subscription_count() > 0, 20)
+    assert ros.spin_until(lambda: "model received" in controller.output(), 20)
+    stream, recorded = recorded_control_run()
+    previous_stamp, started, reset, pose_cycles = None, False, False, set()
+    for topic, message in stream:
+        if topic == "/drill/pose":
+            drill.publish(message)
+            pose_cycles.add(len(commands))
+            continue
+        stamp = (message.header.stamp.sec, message.header.stamp.nanosec)
+        if reset and not started:  # the run began once the first state and pose were in: start now
+            count = len(commands)
+            response = ros.call(Trigger, "/kp_controller/start")
+            assert response.success, response.message
+            assert ros.spin_until(lambda: len(commands) > count, 10), "no command on ~/start"
+            started = True
+        reset = reset or stamp == (0, 0)
+        if stamp == previous_stamp or not reset:
+            continue  # a republished state (answered once), or one from before the sim's reset
+        previous_stamp = stamp
+        count = len(commands)
+        joints.publish(message)
+        if started:
+            assert ros.spin_until(lambda: len(commands) > count, 10), f"no command for the state at {stamp}"
+    n = len(commands)
+    assert n > 7000
+    difference = np.abs(np.array(commands) - np.array(recorded[:n])).max(axis=1)
+    differing = np.flatnonzero(difference > 1e-12)
+    # a pose fused a cycle off changes that command and, through the torque-rate limit, a few after
+    near_pose = [k for k in differing if any(k - lag in pose_cycles for lag in range(-2, 11))]
+    assert len(near_pose) == len(differing), "a command differs away from any camera pose"
+    assert len(differing) < 0.05 * n and difference.max() < POSE_CYCLE_TOLERANCE, \
+        f"{len(differing)} of {n} commands differ, by up to {difference.max():.3f} Nm"

@@ -1,0 +1,64 @@
+"""End to end over real DDS, every part a separate process: teach, learn, control in the sim.
+
+The scripted teacher guides the simulated arm by the hand and calls the recorder's
+services; the learner learns from the files; the controller runs in lockstep with the
+MuJoCo sim at a novel drill pose and in the handover, where the drill is pushed towards
+the arm. This is ``make demo`` with two demonstrations (both into box T1).
+"""
+
+import json
+
+import pytest
+
+from kp_promp.demonstration import load_demonstrations
+from kp_promp.model import KPModel, learn
+from kp_promp.ros.bag import bag_summary
+from kp_promp.ros.demo import run_demo
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e") / "demo"
+    results = run_demo(out, teach_scenarios=("demo1", "demo3"), runs=("test1", "handover"), render=False,
+                       components=1)
+    return out, {r.scenario: r for r in results}
+
+
+@pytest.mark.timeout(900)
+def test_teaching_through_the_services_writes_the_demonstrations(demo_run):
+    out, _ = demo_run
+    files = sorted((out / "demos").glob("demo_*.json"))
+    assert [f.name for f in files] == ["demo_001.json", "demo_002.json"]
+    for demo in load_demonstrations(files):
+        assert len(demo.key_poses) == 5
+        assert demo.gripper == ("open", "open", "closed", "closed", "open")
+        # the grasp is where the drill was, the release over box T1 (x 0.18..0.42, y 0.33..0.57)
+        grasp = demo.frames["drill"].inverse().apply(demo.key_positions[2])
+        assert abs(grasp[0] - 0.02) < 0.02 and abs(grasp[1]) < 0.02 and abs(grasp[2] - 0.185) < 0.02
+        assert 0.18 < demo.key_positions[4][0] < 0.42 and 0.33 < demo.key_positions[4][1] < 0.57
+    events = bag_summary(out / "bags" / "teaching.mcap").counts()
+    assert events["/kp_recorder/events"] == 2 * (1 + 5 + 1)  # start, five insert_here, finish
+
+
+@pytest.mark.timeout(900)
+def test_published_model_is_the_one_the_cli_learns(demo_run):
+    out, _ = demo_run
+    published = KPModel.load(out / "model.json")
+    again = learn(load_demonstrations(sorted((out / "demos").glob("demo_*.json"))), 0.15, 2.0, frames=["drill"])
+    assert again.to_document() == published.to_document()
+
+
+@pytest.mark.timeout(900)
+def test_controller_picks_and_places_at_a_novel_pose_and_grasps_the_pushed_drill(demo_run):
+    out, runs = demo_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert {r["scenario"] for r in summary} == {"test1", "handover"}
+    for run in summary:
+        assert set(run) >= {"scenario", "grasp_success", "place_success", "duration_s", "effort",
+                            "max_tracking_error_m", "mcap"}
+    assert runs["test1"].grasp_success and runs["test1"].place_success, runs["test1"]
+    assert runs["handover"].grasp_success, runs["handover"]
+    for run in runs.values():
+        assert run.max_tracking_error_m < 0.05
+        counts = bag_summary(run.mcap).counts()
+        assert counts["/effort_controller/commands"] > 1000 * run.duration_s * 0.99
