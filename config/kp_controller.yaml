@@ -9,7 +9,7 @@ kp_controller:
     # s: dt of the first cycle and the torque-rate limit's period
     control_period: 0.001
     # s (steady clock) without a new joint state after which the run stops
-    joint_state_timeout: 0.1
+    joint_state_timeout: 0.5
     # s: ~/start needs a joint state at most this old (a waiting lockstep sim republishes every 0.2 s)
     start_state_timeout: 0.5
     # s after which an object pose counts as stale (kept, and reported)

@@ -22,7 +22,7 @@ from kp_promp.documents import atomic_write_json, read_json, validate_document
 from kp_promp.transforms import Pose
 
 __all__ = ["DEMONSTRATION_FORMAT", "DEMONSTRATION_VERSION", "Demonstration", "KeyPose", "check_consistent",
-           "load_demonstrations"]
+           "example_paths", "load_demonstrations"]
 
 DEMONSTRATION_FORMAT = "kp_promp/demonstration"
 DEMONSTRATION_VERSION = 1
@@ -124,6 +124,17 @@ def check_consistent(demonstrations: Sequence[Demonstration]) -> None:
         if demo.gripper != first.gripper:
             raise ValueError(f"{demo.source}: gripper sequence {list(demo.gripper)} differs from "
                              f"{first.source} {list(first.gripper)}")
+
+
+def example_paths() -> list[Path]:
+    """The bundled examples: 8 pick-and-place demonstrations taught in the simulation.
+
+    The drill at the 8 demonstration poses of the paper's Fig. 4, the boxes alternating
+    (learn them with two mixture components); ``tools/make_examples.py`` made them.
+    """
+    from importlib import resources
+    folder = resources.files("kp_promp").joinpath("data", "examples")
+    return sorted(Path(str(p)) for p in folder.iterdir() if p.name.endswith(".json"))
 
 
 def load_demonstrations(paths: Sequence[str | os.PathLike]) -> list[Demonstration]:

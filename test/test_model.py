@@ -311,3 +311,13 @@ def test_isotropy_lets_two_demonstrations_generalise():
     spread = learn(demos, V_MAX, A_MAX)
     assert np.linalg.norm(plain.weight_distribution({"drill": novel}).mean[6:9] - truth) > 0.01
     assert np.linalg.norm(spread.weight_distribution({"drill": novel}).mean[6:9] - truth) < 0.003
+
+
+def test_bundled_examples_learn_two_boxes():
+    from kp_promp.demonstration import example_paths, load_demonstrations
+    demos = load_demonstrations(example_paths())
+    assert len(demos) == 8 and all(d.gripper == ("open", "open", "closed", "closed", "open") for d in demos)
+    model = learn(demos, V_MAX, A_MAX, components=2)
+    drill = {"drill": drill_pose(0.5, -0.3, 0.17)}
+    releases = sorted(model.weight_distribution(drill, component=c).mean[12] for c in range(2))
+    assert releases[1] - releases[0] > 0.2, "one component per box (T1 at x 0.3, T2 at x 0.6)"

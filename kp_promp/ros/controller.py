@@ -52,7 +52,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "model_topic": ("/kp_learner/model", "topic of the model document"),
     "frames": (["drill"], "task frames to subscribe to (/<frame>/pose); the model's frames must be among them"),
     "control_period": (0.001, "s: dt of the first cycle and the torque-rate limit's period"),
-    "joint_state_timeout": (0.1, "s (steady clock) without a new joint state after which the run stops"),
+    "joint_state_timeout": (0.5, "s (steady clock) without a new joint state after which the run stops"),
     "start_state_timeout": (0.5, "s: ~/start needs a joint state at most this old (a waiting lockstep sim "
                                  "republishes every 0.2 s)"),
     "object_pose_timeout": (0.5, "s after which an object pose counts as stale (kept, and reported)"),

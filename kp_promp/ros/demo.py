@@ -229,6 +229,12 @@ def plot_run(result: RunResult, series: dict, path: Path) -> None:
     save_figure(figure, path)
 
 
+def _after_reset(samples: list[tuple[float, object]]) -> list[tuple[float, object]]:
+    """Stamped samples after the last jump back in time (the bag starts before the sim's reset)."""
+    jumps = [k for k in range(1, len(samples)) if samples[k][0] < samples[k - 1][0]]
+    return samples[jumps[-1]:] if jumps else samples
+
+
 def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path | None:
     """A GIF of a run, replayed kinematically from its bag into the scene (None without OSMesa)."""
     from sim_bridge.render import render_replay, rendering_available
@@ -242,6 +248,7 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path |
             joints.append((_stamp(message), np.array(message.position)))
         else:
             drills.append((_stamp(message), pose_from_msg(message.pose)))
+    joints, drills = _after_reset(joints), _after_reset(drills)
     drill_times = np.array([t for t, _ in drills])
 
     def samples():
