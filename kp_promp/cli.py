@@ -7,6 +7,7 @@ Subcommands print JSON on stdout (machine-readable) and report bad input as one 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -14,7 +15,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["main", "read_key_positions"]
+__all__ = ["APPLICATIONS", "main", "read_key_positions"]
+
+#: Subcommands that are applications with their own options: the ROS side and the sim are not
+#: part of the core, so they are loaded by name, and only when called.
+APPLICATIONS = {"bringup": "kp_promp.ros.bringup", "study": "sim_bridge.study"}
 
 
 def _limits(text: str) -> float | list[float]:
@@ -224,12 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["bringup"]:  # an application with its own options, not part of the core
-        from kp_promp.ros.bringup import main as bringup
-        return bringup(argv[1:])
-    if argv[:1] == ["study"]:  # the simulated user study needs the sim, which the core must not import
-        import importlib
-        return importlib.import_module("sim_bridge.study").main(argv[1:])
+    if argv[:1] and argv[0] in APPLICATIONS:
+        return importlib.import_module(APPLICATIONS[argv[0]]).main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     run: Callable[[argparse.Namespace], dict | None] = args.run

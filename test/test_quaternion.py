@@ -50,4 +50,6 @@ def test_pose_filter_smooths_noise_and_follows_motion():
             np.testing.assert_allclose(out.position[0], true[0] - 0.05 * 0.1, atol=2.5e-3)
     # white noise through x += a (z - x): std ratio sqrt(a / (2 - a)) = 0.40 for a = 1 - e^(-1/3)
     assert np.std(filtered) < 0.5 * np.std(raw)
-    assert pose_filter.update(Pose(np.zeros(3), np.array([0, 0, 0, 1.0])), 1.0) is out, "old samples are ignored"
+    assert pose_filter.update(noisy, t) is out, "a repeated stamp changes nothing"
+    reset = Pose(np.zeros(3), np.array([0, 0, 0, 1.0]))
+    assert pose_filter.update(reset, 0.0) is reset, "time going back (a reset sim) restarts the filter"
