@@ -31,16 +31,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.basis import OptimalBasis
 from kp_promp.demonstration import Demonstration, check_consistent
+from kp_promp.distribution import Gaussian, fit_mixture, responsibilities_of
 from kp_promp.documents import atomic_write_json, parse_json, read_json, validate_document
-from kp_promp import quaternion as quat
-from kp_promp.distribution import Gaussian, Information, Mixture, fit_mixture, responsibilities_of
-from kp_promp.frames import BASE, frame_affine, information_to_base, to_frame
-from kp_promp.orientation import OrientationGaussian, fuse_orientations
+from kp_promp.frames import BASE, FrameComponent, FramedMixture, choose_frames, to_frame
+from kp_promp.orientation import OrientationGaussian
 from kp_promp.timing import DEFAULT_DWELL, Timing, common_timing
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array, positive_limits
 
-__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "KPModel", "Regularization", "learn"]
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "KPModel", "Regularization", "clustering_features", "learn"]
 
 MODEL_FORMAT = "kp_promp/model"
 MODEL_VERSION = 1
@@ -70,15 +69,7 @@ class Regularization:
 
 
 @dataclass(frozen=True)
-class FrameComponent:
-    """One mixture component in one frame: Gaussian over ``(w_M, s)`` and key orientations."""
-
-    weights: Gaussian
-    orientations: tuple[OrientationGaussian, ...]
-
-
-@dataclass(frozen=True)
-class KPModel:
+class KPModel(FramedMixture):
     """A learned key-position skill (see the module docstring).
 
     Attributes
@@ -117,110 +108,17 @@ class KPModel:
         """Length of the stacked weight vector, (N+2) 3."""
         return (self.n_key_positions + 2) * N_DOF
 
-    @property
-    def n_components(self) -> int:
-        return self.mixture_weights.size
-
     @cached_property
     def basis(self) -> OptimalBasis:
         """The common optimal basis ``Phi(t)`` (3-D)."""
         return OptimalBasis(self.timing.durations, N_DOF, self.timing.rest_knots)
 
-    # -- run time ---------------------------------------------------------------------------
-
-    def frame_poses(self, poses: Mapping[str, Pose]) -> dict[str, Pose]:
-        """The pose of every model frame (base is the identity); refuses missing ones."""
-        missing = [f for f in self.frames if f != BASE and f not in poses]
-        if missing:
-            raise ValueError(f"frame poses: the model needs the pose of {missing} "
-                             f"(it was learned in {list(self.frames)})")
-        return {f: Pose.identity() if f == BASE else poses[f] for f in self.frames}
-
-    def _check_context(self, context: ArrayLike | None) -> NDArray:
-        if self.context_dim == 0:
-            if context is not None and np.size(context) != 0:
-                raise ValueError("context: the model was learned without context")
-            return np.zeros(0)
-        if context is None:
-            raise ValueError(f"context: the model needs a context of {self.context_dim} values")
-        return finite_array(context, "context", shape=(self.context_dim,))
-
-    def component_weights(self, context: ArrayLike | None = None) -> NDArray:
-        """Mixture weights given the context (GMR responsibilities), (C,)."""
-        s = self._check_context(context)
-        if self.context_dim == 0:
-            return self.mixture_weights
-        frame = self.frames[0]
-        mixture = Mixture(self.mixture_weights, tuple(c.weights for c in self.components[frame]))
-        return mixture.condition(self._context_index, s).weights
-
     @property
-    def _context_index(self) -> NDArray:
-        return np.arange(self.n_weights, self.n_weights + self.context_dim)
+    def weight_blocks(self) -> tuple[int, int]:
+        """N + 2 blocks: the N key positions (translated by a frame change), two velocities."""
+        return self.n_key_positions + 2, self.n_key_positions
 
-    def weight_distribution(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
-                            component: int | None = None) -> Gaussian:
-        """``w | s`` in the base frame, fused over the frames (eq. 5, 6).
-
-        ``component`` selects a mixture component; by default the most probable one
-        given the context (a mixture of modes, e.g. two boxes, must not be averaged).
-        """
-        c = self._component(context, component)
-        poses = self.frame_poses(poses)
-        if len(poses) == 1:  # nothing to fuse (and no inverse needed: the covariance may be singular)
-            name, pose = next(iter(poses.items()))
-            return self._local(name, c, context).affine(*frame_affine(pose, self.n_key_positions))
-        fused = [information_to_base(self._local_information(name, c, context), pose, self.n_key_positions)
-                 for name, pose in poses.items()]
-        return sum(fused[1:], fused[0]).gaussian()
-
-    def _component(self, context: ArrayLike | None, component: int | None) -> int:
-        if component is None:
-            return int(np.argmax(self.component_weights(context)))
-        if not 0 <= component < self.n_components:
-            raise ValueError(f"component: must be in 0..{self.n_components - 1}, got {component!r}")
-        return component
-
-    def _local(self, frame: str, component: int, context: ArrayLike | None) -> Gaussian:
-        """Frame ``frame``'s ``w_M | s``."""
-        local = self.components[frame][component].weights
-        return local.condition(self._context_index, self._check_context(context)) if self.context_dim else local
-
-    def _local_information(self, frame: str, component: int, context: ArrayLike | None) -> Information:
-        """:meth:`_local` in canonical form, cached (the context rarely changes during a run)."""
-        key = (frame, component, self._check_context(context).tobytes())
-        cache = self.__dict__.setdefault("_information_cache", {})
-        if key not in cache:
-            if len(cache) > 64:
-                cache.clear()
-            cache[key] = Information.of(self._local(frame, component, context))
-        return cache[key]
-
-    def _local_orientations(self, frame: str, component: int) -> tuple[NDArray, NDArray]:
-        """Key orientation means (N, 4) and covariances (N, 3, 3) of a frame, as arrays."""
-        cache = self.__dict__.setdefault("_orientation_cache", {})
-        if (frame, component) not in cache:
-            local = self.components[frame][component].orientations
-            cache[frame, component] = (np.array([o.mean for o in local]), np.array([o.covariance for o in local]))
-        return cache[frame, component]
-
-    def key_orientations(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
-                         component: int | None = None,
-                         initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]:
-        """Per key position the fused orientation Gaussian in the base frame (IV-B).
-
-        ``initial`` (a previous result) warm-starts the fusion on SO(3).
-        """
-        c = self._component(context, component)
-        means, covariances = [], []
-        for name, pose in self.frame_poses(poses).items():
-            local_means, local_covariances = self._local_orientations(name, c)
-            r = pose.rotation
-            means.append(quat.multiply(pose.orientation, local_means))
-            covariances.append(r @ local_covariances @ r.T)
-        fused = fuse_orientations(np.stack(means, axis=1), np.stack(covariances, axis=1),
-                                  initial=np.array([o.mean for o in initial]) if initial else None)
-        return tuple(OrientationGaussian(m, s) for m, s in zip(*fused))
+    # -- run time (the fusion over frames is FramedMixture's) -------------------------------
 
     def trajectory_distribution(self, t: ArrayLike, poses: Mapping[str, Pose], context: ArrayLike | None = None,
                                 derivative: int = 0, component: int | None = None) -> tuple[NDArray, NDArray]:
@@ -344,21 +242,7 @@ def _positive_definite(value: object, name: str, dim: int) -> NDArray:
     return matrix
 
 
-def _default_frames(demonstrations: Sequence[Demonstration]) -> tuple[str, ...]:
-    common = set.intersection(*(set(d.frames) for d in demonstrations))
-    return (BASE, *sorted(common - {BASE}))
-
-
-def _check_frames(demonstrations: Sequence[Demonstration], frames: Sequence[str]) -> tuple[str, ...]:
-    chosen = tuple(dict.fromkeys([BASE, *frames]))
-    for demo in demonstrations:
-        missing = [f for f in chosen if f != BASE and f not in demo.frames]
-        if missing:
-            raise ValueError(f"{demo.source}: frame(s) {missing} missing (it has {sorted(demo.frames)})")
-    return chosen
-
-
-def _clustering_features(frame_weights: Mapping[str, NDArray], n_key: int) -> NDArray:
+def clustering_features(frame_weights: Mapping[str, NDArray], n_key: int) -> NDArray:
     """Weights (K, (N+2) 3) with each key position in the frame where it varies least.
 
     One set of responsibilities serves all frames, so that component c is the same mode
@@ -402,7 +286,7 @@ def learn(demonstrations: Sequence[Demonstration], v_max: ArrayLike, a_max: Arra
     check_consistent(demonstrations)
     if isinstance(components, bool) or int(components) != components or components < 1:
         raise ValueError(f"components: must be a positive integer, got {components!r}")
-    chosen = _check_frames(demonstrations, _default_frames(demonstrations) if frames is None else frames)
+    chosen = choose_frames(demonstrations, frames)
     key_positions = [d.key_positions for d in demonstrations]
     n_key = len(demonstrations[0].key_poses)
     gripper = demonstrations[0].gripper
@@ -411,10 +295,11 @@ def learn(demonstrations: Sequence[Demonstration], v_max: ArrayLike, a_max: Arra
     context = np.array([d.context for d in demonstrations])  # (K, m)
     base_weights = np.array([np.concatenate([y.ravel(), np.zeros(2 * N_DOF)]) for y in key_positions])
     frame_weights = {name: base_weights if name == BASE else np.array(
-        [to_frame(w, d.frames[name], n_key) for w, d in zip(base_weights, demonstrations)]) for name in chosen}
+        [to_frame(w, d.frames[name], n_key + 2, n_key) for w, d in zip(base_weights, demonstrations)])
+        for name in chosen}
     prior = regularization.weight_prior_std(n_key, context.shape[1])
     weight_prior, context_prior = prior[:base_weights.shape[1]], prior[base_weights.shape[1]:]
-    responsibilities = responsibilities_of(np.hstack([_clustering_features(frame_weights, n_key), context]),
+    responsibilities = responsibilities_of(np.hstack([clustering_features(frame_weights, n_key), context]),
                                            int(components), np.concatenate([weight_prior, context_prior]),
                                            regularization.strength, seed)
     model_components = {}

@@ -63,16 +63,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kp_promp import quaternion as quat
-from kp_promp.distribution import Gaussian, Information, fit_mixture, responsibilities_of
-from kp_promp.frames import BASE
-from kp_promp.model import FrameComponent, Regularization, _clustering_features
-from kp_promp.orientation import OrientationGaussian, fuse_orientations
+from kp_promp.distribution import fit_mixture, responsibilities_of
+from kp_promp.frames import BASE, FrameComponent, FramedMixture, choose_frames, to_frame
+from kp_promp.model import Regularization, clustering_features
+from kp_promp.orientation import OrientationGaussian
 from kp_promp.timing import Timing
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 
 __all__ = ["FTModel", "GRIPPER_CHANGE", "IDLE_SPEED", "N_RBF", "RBFBasis", "Segmentation", "TrajectoryDemonstration",
-           "gripper_events", "learn_ft", "rbf_frame_affine", "segment", "trajectory_weights"]
+           "gripper_events", "learn_ft", "segment", "trajectory_weights"]
 
 #: RBFs of the paper's FT baseline, split evenly between the pick and the place.
 N_RBF = 24
@@ -195,14 +195,6 @@ def trajectory_weights(phase: ArrayLike, positions: ArrayLike, n_basis: int = N_
     return per_dof.reshape(N_DOF, n_basis).T.ravel()
 
 
-def rbf_frame_affine(pose: Pose, n_basis: int) -> tuple[NDArray, NDArray]:
-    """``(Rbar, tbar)`` of eq. 6 for RBF weights: every weight is rotated and translated.
-
-    Returns shapes (3 n, 3 n) and (3 n,): ``w_base = Rbar w_M + tbar``.
-    """
-    return np.kron(np.eye(n_basis), pose.rotation), np.tile(pose.position, n_basis)
-
-
 class RBFBasis:
     """Normalised RBFs on a piecewise-linear phase, as a :class:`~kp_promp.skill.SkillBasis`.
 
@@ -292,7 +284,7 @@ class RBFBasis:
 
 
 @dataclass(frozen=True)
-class FTModel:
+class FTModel(FramedMixture):
     """A learned full-trajectory ProMP; implements :class:`~kp_promp.skill.SkillModel`.
 
     Attributes
@@ -328,79 +320,18 @@ class FTModel:
     def basis(self) -> RBFBasis:
         return RBFBasis(self.timing.durations, self.n_basis)
 
-    def frame_poses(self, poses: Mapping[str, Pose]) -> dict[str, Pose]:
-        """The pose of every model frame (base is the identity); refuses missing ones."""
-        missing = [f for f in self.frames if f != BASE and f not in poses]
-        if missing:
-            raise ValueError(f"frame poses: the model needs the pose of {missing} "
-                             f"(it was learned in {list(self.frames)})")
-        return {f: Pose.identity() if f == BASE else poses[f] for f in self.frames}
+    @property
+    def context_dim(self) -> int:
+        return 0  # the study's FT baseline, like KP there, learns without context
 
-    def _component(self, context: ArrayLike | None, component: int | None) -> int:
-        if context is not None and np.size(context) != 0:
-            raise ValueError("context: the FT model was learned without context")
-        if component is None:
-            return int(np.argmax(self.mixture_weights))
-        if not 0 <= component < self.mixture_weights.size:
-            raise ValueError(f"component: must be in 0..{self.mixture_weights.size - 1}, got {component!r}")
-        return component
-
-    def _local_information(self, frame: str, component: int) -> Information:
-        cache = self.__dict__.setdefault("_information_cache", {})
-        if (frame, component) not in cache:
-            cache[frame, component] = Information.of(self.components[frame][component].weights)
-        return cache[frame, component]
-
-    def weight_distribution(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
-                            component: int | None = None) -> Gaussian:
-        """Weights in the base frame, fused over the frames (eq. 6); by default the most probable component."""
-        c = self._component(context, component)
-        poses = self.frame_poses(poses)
-        if len(poses) == 1:
-            name, pose = next(iter(poses.items()))
-            return self.components[name][c].weights.affine(*rbf_frame_affine(pose, self.n_basis))
-        fused = []
-        for name, pose in poses.items():
-            local = self._local_information(name, c)
-            rotation, offset = rbf_frame_affine(pose, self.n_basis)
-            precision = rotation @ local.precision @ rotation.T  # of w_base = Rbar w_M + tbar
-            fused.append(Information(precision, rotation @ local.vector + precision @ offset))
-        return sum(fused[1:], fused[0]).gaussian()
-
-    def key_orientations(self, poses: Mapping[str, Pose], context: ArrayLike | None = None,
-                         component: int | None = None,
-                         initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]:
-        """Per event the orientation Gaussian in the base frame, fused over the frames (IV-B)."""
-        c = self._component(context, component)
-        means, covariances = [], []
-        for name, pose in self.frame_poses(poses).items():
-            local = self.components[name][c].orientations
-            r = pose.rotation
-            means.append(quat.multiply(pose.orientation, np.array([o.mean for o in local])))
-            covariances.append(r @ np.array([o.covariance for o in local]) @ r.T)
-        fused = fuse_orientations(np.stack(means, axis=1), np.stack(covariances, axis=1),
-                                  initial=np.array([o.mean for o in initial]) if initial else None)
-        return tuple(OrientationGaussian(m, s) for m, s in zip(*fused))
+    @property
+    def weight_blocks(self) -> tuple[int, int]:
+        """Every RBF weight is a position: rotated and translated by a frame change."""
+        return self.n_basis, self.n_basis
 
     def mean_trajectory(self, t: ArrayLike, poses: Mapping[str, Pose], derivative: int = 0) -> NDArray:
         """Mean position (or derivative) in the base frame at times (T,), shape (T, 3)."""
         return self.basis.trajectory(self.weight_distribution(poses).mean, t, derivative)
-
-
-def _check_frames(demonstrations: Sequence[TrajectoryDemonstration], frames: Sequence[str] | None) -> tuple[str, ...]:
-    if frames is None:
-        frames = sorted(set.intersection(*(set(d.frames) for d in demonstrations)) - {BASE})
-    chosen = tuple(dict.fromkeys([BASE, *frames]))
-    for demo in demonstrations:
-        missing = [f for f in chosen if f != BASE and f not in demo.frames]
-        if missing:
-            raise ValueError(f"{demo.source}: frame(s) {missing} missing (it has {sorted(demo.frames)})")
-    return chosen
-
-
-def _to_frame(weights: NDArray, pose: Pose, n_basis: int) -> NDArray:
-    rotation, offset = rbf_frame_affine(pose, n_basis)
-    return (weights - offset) @ rotation
 
 
 def learn_ft(demonstrations: Sequence[TrajectoryDemonstration], *, frames: Sequence[str] | None = None,
@@ -428,15 +359,15 @@ def learn_ft(demonstrations: Sequence[TrajectoryDemonstration], *, frames: Seque
         raise ValueError("demonstrations: the list is empty (need at least one demonstration)")
     if isinstance(components, bool) or int(components) != components or not 1 <= components <= len(demonstrations):
         raise ValueError(f"components: must be an integer in 1..{len(demonstrations)}, got {components!r}")
-    chosen = _check_frames(demonstrations, frames)
+    chosen = choose_frames(demonstrations, frames)
     cuts = [segment(d, idle_speed) for d in demonstrations]
     knots = np.array([d.time[list(c.indices)] for d, c in zip(demonstrations, cuts)])  # (K, 3)
     base = np.array([trajectory_weights(_phase(d.time[c.start:c.end + 1], k), d.positions[c.start:c.end + 1],
                                         n_basis) for d, c, k in zip(demonstrations, cuts, knots)])
     frame_weights = {name: base if name == BASE else np.array(
-        [_to_frame(w, d.frames[name], n_basis) for w, d in zip(base, demonstrations)]) for name in chosen}
+        [to_frame(w, d.frames[name], n_basis, n_basis) for w, d in zip(base, demonstrations)]) for name in chosen}
     prior = np.full(n_basis * N_DOF, regularization.position_std)
-    responsibilities = responsibilities_of(_clustering_features(frame_weights, n_basis), int(components), prior,
+    responsibilities = responsibilities_of(clustering_features(frame_weights, n_basis), int(components), prior,
                                            regularization.strength, seed)
     model_components = {}
     for name in chosen:

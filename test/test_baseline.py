@@ -7,8 +7,9 @@ from scipy.spatial.transform import Rotation
 from synthetic import ABOVE_BOX, GRASP_IN_DRILL, PREGRASP_IN_DRILL, RELEASE, START, TOP_DOWN, drill_pose
 from test_controller import assert_within_limits, simulate
 
-from kp_promp.promp_baseline import (IDLE_SPEED, RBFBasis, TrajectoryDemonstration, gripper_events, learn_ft,
-                                     rbf_frame_affine, segment, trajectory_weights)
+from kp_promp.frames import frame_affine
+from kp_promp.promp_baseline import (IDLE_SPEED, RBFBasis, TrajectoryDemonstration, gripper_events, learn_ft, segment,
+                                     trajectory_weights)
 from kp_promp.robot import READY_CONFIGURATION, PandaModel, panda_limits
 from kp_promp.skill import SkillController
 from kp_promp.transforms import Pose
@@ -97,7 +98,7 @@ def test_a_frame_change_moves_the_weights_rigidly():
     basis = RBFBasis([1.5, 2.5], n_basis=24)
     weights = np.random.default_rng(1).normal(size=72)
     pose = drill_pose(0.4, -0.3, 0.7)
-    rotation, offset = rbf_frame_affine(pose, 24)
+    rotation, offset = frame_affine(pose, 24, 24)
     t = np.linspace(0.0, 4.0, 50)
     np.testing.assert_allclose(basis.trajectory(rotation @ weights + offset, t),
                                pose.apply(basis.trajectory(weights, t)), atol=1e-12)

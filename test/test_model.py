@@ -135,11 +135,11 @@ def test_frame_transform_rotates_velocities_without_translating_them():
     pose = Pose(np.array([0.4, -0.2, 0.1]), Rotation.from_euler("z", 0.7).as_quat())
     rng = np.random.default_rng(8)
     w_local = rng.normal(size=(5 + 2) * 3)
-    rotation, offset = frame_affine(pose, 5)
+    rotation, offset = frame_affine(pose, 7, 5)
     w_base = rotation @ w_local + offset
     np.testing.assert_allclose(w_base[:15].reshape(5, 3), pose.apply(w_local[:15].reshape(5, 3)), atol=1e-12)
     np.testing.assert_allclose(w_base[15:].reshape(2, 3), w_local[15:].reshape(2, 3) @ pose.rotation.T, atol=1e-12)
-    np.testing.assert_allclose(to_frame(w_base, pose, 5), w_local, atol=1e-12)
+    np.testing.assert_allclose(to_frame(w_base, pose, 7, 5), w_local, atol=1e-12)
 
 
 def test_quaternion_mean_is_sign_consistent():
