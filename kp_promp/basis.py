@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 from kp_promp.validation import finite_array
 
 __all__ = ["OptimalBasis", "boundary_acceleration_rows", "boundary_acceleration_rows_dh", "energy_matrix",
-           "knot_system", "knot_velocity_map", "segment_M", "vertex_time",
+           "knot_system", "knot_velocity_map", "kron_identity", "segment_M", "vertex_time",
            "vertex_velocity"]
 
 #: Relative tolerance on ``t`` beyond ``[0, T]`` that is still accepted (rounding).
@@ -280,11 +280,7 @@ class OptimalBasis:
 
     def expand(self, rows: NDArray) -> NDArray:
         """Per-DoF rows (..., N+2) to ``rows kron I_d``, shape (..., d, (N+2) d)."""
-        d = self.n_dof
-        out = np.zeros(rows.shape[:-1] + (d, rows.shape[-1] * d))
-        for i in range(d):
-            out[..., i, i::d] = rows
-        return out
+        return kron_identity(rows, self.n_dof)
 
     def _kron(self, t: ArrayLike, derivative: int) -> NDArray:
         full = self.expand(self.rows(t, derivative))  # (T, d, (N+2) d)
@@ -353,6 +349,14 @@ class OptimalBasis:
         vertex = vertex_velocity(v[:-1], a0, a1, self.durations[:, None])
         max_v = np.maximum(np.maximum(np.abs(v[:-1]), np.abs(v[1:])), np.abs(vertex))
         return max_v, np.maximum(np.abs(a0), np.abs(a1))
+
+
+def kron_identity(rows: NDArray, n_dof: int) -> NDArray:
+    """``rows kron I_d`` of per-DoF basis rows (..., B), shape (..., d, B d), without a kron."""
+    out = np.zeros(rows.shape[:-1] + (n_dof, rows.shape[-1] * n_dof))
+    for i in range(n_dof):
+        out[..., i, i::n_dof] = rows
+    return out
 
 
 def vertex_time(a0: NDArray, a1: NDArray, h: NDArray) -> NDArray:

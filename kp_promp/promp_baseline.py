@@ -63,6 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kp_promp import quaternion as quat
+from kp_promp.basis import kron_identity
 from kp_promp.distribution import fit_mixture, responsibilities_of
 from kp_promp.frames import BASE, FrameComponent, FramedMixture, choose_frames, to_frame
 from kp_promp.model import Regularization, clustering_features
@@ -272,11 +273,7 @@ class RBFBasis:
 
     def expand(self, rows: NDArray) -> NDArray:
         """Per-DoF rows (..., n) to ``rows kron I_d``, shape (..., d, n d)."""
-        d = self.n_dof
-        out = np.zeros(rows.shape[:-1] + (d, rows.shape[-1] * d))
-        for i in range(d):
-            out[..., i, i::d] = rows
-        return out
+        return kron_identity(rows, self.n_dof)
 
     def trajectory(self, w: ArrayLike, t: ArrayLike, derivative: int = 0) -> NDArray:
         """``Phi(t) w`` (or a derivative) for stacked weights (n d,), shape (T, d)."""

@@ -44,6 +44,8 @@ from kp_promp.transforms import Pose
 __all__ = ["ControllerGains", "GripperEvent", "SkillBasis", "SkillController", "SkillModel", "StepResult"]
 
 GRAVITY = 9.81
+#: Finger opening (m) below which a closed gripper holds nothing.
+EMPTY_GRIPPER_WIDTH = 0.005
 
 
 class SkillBasis(Protocol):
@@ -263,8 +265,14 @@ class SkillController:
 
     # -- one cycle -----------------------------------------------------------------------------
 
-    def step(self, q: NDArray, dq: NDArray, dt: float | None = None) -> StepResult:
-        """One control cycle at the measured joint state (7,), (7,)."""
+    def step(self, q: NDArray, dq: NDArray, dt: float | None = None,
+             gripper_width: float | None = None) -> StepResult:
+        """One control cycle at the measured joint state (7,), (7,).
+
+        ``gripper_width`` (m, the two fingers' opening), when known, tells an empty grasp:
+        fingers closed to less than :data:`EMPTY_GRIPPER_WIDTH` hold nothing, so no payload
+        is carried (the real Franka Hand reports the same as a failed grasp).
+        """
         dt = self.dt if dt is None else dt
         reason = self.guard.check_inputs(q=q, dq=dq, dt=np.array([dt]))
         if reason is None and self.weights is None:
@@ -281,8 +289,9 @@ class SkillController:
                                            self._orientation_error, self.gains.max_angular_velocity)
         angular = -self.gains.orientation_damping * (omega - omega_d)
         ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
-        torque = (self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian)
-                  + self._friction(dq + ddq * dt))
+        empty = gripper_width is not None and np.isfinite(gripper_width) and gripper_width < EMPTY_GRIPPER_WIDTH
+        payload = np.zeros(q.size) if empty else self._payload_torque(jacobian)
+        torque = self.robot.inverse_dynamics(q, dq, ddq) + payload + self._friction(dq + ddq * dt)
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, tracking.reference,
                           tracking.prior_reference, target.mean, self.done)

@@ -324,7 +324,7 @@ def reproduce(model, scenario: str, seed: int, gains: ControllerGains = GAINS) -
             measurements = scene.camera_measurements()
             if measurements and controller.set_frames({"drill": measurements[-1].pose}):
                 updates += 1
-        result = controller.step(state.position[:7], state.velocity[:7], scene.control_period)
+        result = controller.step(state.position[:7], state.velocity[:7], scene.control_period, scene.gripper_width)
         if result.torque is None:
             reason = f"controller refused: {result.reason}"
             break

@@ -476,8 +476,8 @@ def _method_text(settings: dict) -> list[str]:
         f"{settings['path_period']} s, second differences, trapezoidal rule "
         "(`kp_promp.evaluation.acceleration_effort`), from the start of the skill to its end for a "
         "reproduction, and over the active part (idle start and end cut as for FT) of every successful "
-        "demonstration of both groups. A failed grasp leaves the payload compensation pushing an empty hand "
-        "upwards, which shows in e of that run.",
+        "demonstration of both groups. The controller carries the 1 kg payload only while the fingers hold "
+        "something (an empty grasp closes them fully).",
     ]
 
 
@@ -513,8 +513,8 @@ def _limitations_text() -> list[str]:
         "* FT: the paper does not say how its 24 RBFs were split or timed; here the pick and the place are each "
         "phase-normalised between the events (start, grasp, release) and executed at the mean demonstrated "
         "durations, and the orientation is controlled from the 3 event orientations (KP: 5 key orientations).",
-        "* e: a run that loses the drill is scored with the effort it took, including the arm being pushed up by "
-        "the payload compensation; medians over the successful runs only are given too.",
+        "* e: a run that loses the drill is scored with the effort it took; medians over the successful runs "
+        "only are given too.",
     ]
 
 

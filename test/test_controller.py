@@ -269,3 +269,14 @@ def test_bounded_gains_keep_the_loop_stable_where_eq_9_goes_negative():
         a = tracker.command(weights, t, y, yd).acceleration
         yd, y = yd + a * dt, y + (yd + a * dt) * dt
     np.testing.assert_allclose(y, basis.rows_at(basis.duration)[0] @ basis.weight_matrix(weights.mean), atol=2e-3)
+
+
+def test_an_empty_grasp_carries_no_payload(model):
+    controller = SkillController(model, ControllerGains(payload_mass=1.0))
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    controller.start(q, dq, {"drill": drill_pose(0.5, -0.3, 0.3)})
+    controller._holding_payload = True
+    held = controller.step(q, dq, gripper_width=0.05).torque
+    controller.guard.reset(held)
+    empty = controller.step(q, dq, gripper_width=0.0).torque
+    assert np.abs(held - empty).max() > 0.5, "the 1 kg feedforward is gone when the fingers closed on nothing"

@@ -168,7 +168,7 @@ class ControllerNode(Node):
         """One control cycle for a new joint state: command, gripper, reference, end."""
         dt = self.get_parameter("control_period").value if self._last_stamp is None else state.stamp - self._last_stamp
         self._last_stamp, self._last_cycle = state.stamp, time.monotonic()
-        result = self.skill.step(state.q, state.dq, dt)
+        result = self.skill.step(state.q, state.dq, dt, state.finger_width)
         if result.torque is None:
             self._log.warn("refused", f"no command: {result.reason}")
             self._event("refused", what="command", reason=result.reason)
