@@ -142,4 +142,4 @@ class TrajectoryTracker:
 def _bounded(gain: NDArray, low: float, high: float) -> NDArray:
     """The symmetric part of a gain matrix with its eigenvalues clipped to ``[low, high]``."""
     values, vectors = np.linalg.eigh(0.5 * (gain + gain.T))
-    return (vectors * np.clip(values, low, high)) @ vectors.T
+    return (vectors * np.minimum(np.maximum(values, low), high)) @ vectors.T

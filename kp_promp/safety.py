@@ -70,6 +70,8 @@ class TorqueGuard:
             return None, "non-finite torque computed"
         previous = np.zeros_like(self.limits.torque) if self.previous is None else self.previous
         step = self.limits.torque_rate * self.dt
-        limited = np.clip(np.clip(torque, -self.limits.torque, self.limits.torque), previous - step, previous + step)
+        # np.minimum/np.maximum: np.clip costs several times more on (7,) arrays in the 1 kHz loop
+        saturated = np.minimum(np.maximum(torque, -self.limits.torque), self.limits.torque)
+        limited = np.minimum(np.maximum(saturated, previous - step), previous + step)
         self.previous = limited
         return limited.copy(), None

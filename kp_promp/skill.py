@@ -299,8 +299,8 @@ class SkillController:
     def _orientation_target(self) -> OrientationGaussian:
         """Key orientation interpolated along the current segment (smooth in the phase)."""
         knots, durations = self.model.basis.knots, self.model.basis.durations
-        n = int(np.clip(np.searchsorted(knots, self.phase, side="right") - 1, 0, durations.size - 1))
-        s = float(np.clip((self.phase - knots[n]) / durations[n], 0.0, 1.0))
+        n = min(max(int(np.searchsorted(knots, self.phase, side="right")) - 1, 0), durations.size - 1)
+        s = min(max(float((self.phase - knots[n]) / durations[n]), 0.0), 1.0)
         blend = s * s * (3.0 - 2.0 * s)
         start, end = self.orientations[n], self.orientations[n + 1]
         mean = quat.multiply(quat.exp(blend * self._rotvecs[n]), start.mean)
@@ -317,7 +317,7 @@ class SkillController:
         gradient = w_pos * j_v.T @ (linear - bias[:3]) + w_ori * j_w.T @ (angular - bias[3:]) + w_posture * posture
         ddq = np.linalg.solve(hessian, gradient)
         lower, upper = joint_acceleration_bounds(q, dq, self.dt, self.limits)
-        return np.clip(ddq, lower, upper)
+        return np.minimum(np.maximum(ddq, lower), upper)
 
     def _friction(self, velocity: NDArray) -> NDArray:
         """Coulomb friction feedforward (7,) for the commanded joint velocity."""
