@@ -360,7 +360,12 @@ def time_optimal_durations(key_positions: ArrayLike, v_max: ArrayLike, a_max: Ar
     -------
     durations : ndarray, shape (N-1,)
         ``h`` such that ``max |v| <= v_max`` and ``max |a| <= a_max`` hold everywhere in
-        ``[0, T]`` (the binding limit is met to rounding), with zero boundary velocities.
+        ``[0, T]`` (the binding limit is met to rounding), with zero boundary velocities,
+        for the trajectory that rests at ``rest_knots`` and at every stop. The durations
+        alone drop those rest knots: where stops or ``rest_knots`` exist, a plain
+        ``OptimalBasis(h)`` passes through the knots without resting and may exceed the
+        limits (measured: by up to 0.6 % around a repeated key position); use
+        ``time_optimal_timing`` and pass its ``rest_knots`` to ``OptimalBasis`` instead.
 
     Raises
     ------

@@ -6,11 +6,15 @@ end-to-end runs with the MuJoCo bridge are in test_integration.py.
 
 import json
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Path as NavPath
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
@@ -23,6 +27,8 @@ from kp_promp.ros import controller as controller_node
 from kp_promp.ros import learner as learner_node
 from kp_promp.ros import recorder as recorder_node
 from kp_promp.ros.common import LATCHED, RELIABLE
+
+PARAMETERS_LEARNER = learner_node.PARAMETERS
 
 DRILL = ([0.5, -0.3, 0.0], [0.0, 0.0, 0.19866933, 0.98006658])
 CONFIGURATIONS = [READY_CONFIGURATION + offset for offset in
@@ -164,10 +170,13 @@ def test_learner_publishes_the_model_the_cli_learns(ros, launch, tmp_path):
     response = ros.call(Trigger, "/kp_learner/learn")
     assert response.success, response.message
     assert ros.spin_until(lambda: models, 20)
-    from kp_promp.demonstration import load_demonstrations
-    expected = learn(load_demonstrations(sorted(tmp_path.glob("demo_*.json"))), 0.15, 2.0, frames=["drill"])
+    files = sorted(str(p) for p in tmp_path.glob("demo_*.json"))
+    cli = subprocess.run([str(Path(sys.executable).with_name("kp-promp")), "learn", *files, "-o",
+                          str(tmp_path / "cli_model.json"), "--v-max", "0.15", "--a-max", "2", "--frames", "drill"],
+                         capture_output=True, text=True, timeout=120)
+    assert cli.returncode == 0, cli.stderr
     published = KPModel.from_json(models[-1].data)
-    assert published.to_document() == expected.to_document()
+    assert published.to_document() == KPModel.load(tmp_path / "cli_model.json").to_document()
     # an invalid demonstration: refused with the file and field, nothing new published
     broken = json.loads((tmp_path / "demo_002.json").read_text())
     broken["key_positions"][1]["orientation"] = [0, 0, 0, 3]
@@ -178,6 +187,47 @@ def test_learner_publishes_the_model_the_cli_learns(ros, launch, tmp_path):
     assert "demo_002.json" in response.message and "key_positions[1].orientation" in response.message
     ros.spin_for(0.3)
     assert len(models) == count
+    assert learner.alive()
+
+
+def test_learner_learns_on_finish_follows_the_drill_and_ignores_garbage(ros, launch, tmp_path):
+    for k, demo in enumerate(demo_set(4, 6)):
+        demo.save(tmp_path / f"demo_{k + 1:03d}.json")
+    models, paths = [], []
+    ros.node.create_subscription(String, "/kp_learner/model", models.append, LATCHED)
+    ros.node.create_subscription(NavPath, "/kp_learner/mean_path", paths.append, LATCHED)
+    events = ros.node.create_publisher(String, "/kp_recorder/events", RELIABLE)
+    drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
+    learner = launch("kp_learner", "--ros-args", "-p", f"demo_dir:={tmp_path}", "-p", "learn_on_finish:=true")
+    assert ros.spin_until(lambda: events.get_subscription_count() > 0 and drill.get_subscription_count() > 0, 20)
+    events.publish(String(data="{not json"))
+    events.publish(String(data="[1, 2]"))
+    events.publish(String(data=json.dumps({"event": "finish_demo", "ok": False})))
+    assert ros.spin_until(lambda: "ignored a recorder event" in learner.output(), 10)
+    ros.spin_for(0.3)
+    assert not models  # garbage and a failed finish_demo learn nothing
+    events.publish(String(data=json.dumps({"event": "finish_demo", "ok": True})))
+    assert ros.spin_until(lambda: models and paths, 20)
+
+    def drill_pose(x, value=None):
+        message = PoseStamped()
+        message.header.frame_id = "panda_link0"
+        message.header.stamp = ros.node.get_clock().now().to_msg()
+        message.pose.position.x, message.pose.position.y = x, -0.3
+        message.pose.orientation.w = 1.0 if value is None else value
+        return message
+
+    drill.publish(drill_pose(0.5, value=float("nan")))
+    assert ros.spin_until(lambda: "ignored a pose of drill" in learner.output(), 10)
+    count = len(paths)
+    drill.publish(drill_pose(0.5))
+    assert ros.spin_until(lambda: len(paths) > count, 10)
+    before = np.array([[p.pose.position.x, p.pose.position.y] for p in paths[-1].poses])
+    drill.publish(drill_pose(0.6))  # 10 cm along x: the grasp of the mean path follows it
+    assert ros.spin_until(lambda: len(paths) > count + 1, 10)
+    after = np.array([[p.pose.position.x, p.pose.position.y] for p in paths[-1].poses])
+    assert len(after) == PARAMETERS_LEARNER["path_samples"][0]
+    assert 0.05 < np.max(after[:, 0] - before[:, 0]) < 0.15
     assert learner.alive()
 
 
@@ -209,6 +259,5 @@ def test_controller_refuses_garbage_and_keeps_running(ros, launch):
 @pytest.mark.parametrize("module, name", [(recorder_node, "kp_recorder"), (learner_node, "kp_learner"),
                                           (controller_node, "kp_controller")])
 def test_config_yaml_holds_the_code_defaults(module, name):
-    from pathlib import Path
     document = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / f"{name}.yaml").read_text())
     assert document[name]["ros__parameters"] == {k: v for k, (v, _) in module.PARAMETERS.items()}
