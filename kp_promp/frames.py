@@ -179,7 +179,8 @@ class FramedMixture:
         if len(poses) == 1:  # nothing to fuse (and no inverse needed: the covariance may be singular)
             name, pose = next(iter(poses.items()))
             return self._local(name, c, context).affine(*frame_affine(pose, *self.weight_blocks))
-        fused = [information_to_base(self._local_information(name, c, context), pose, *self.weight_blocks)
+        fused = [self._local_information(name, c, context) if name == BASE else  # the identity: as learned
+                 information_to_base(self._local_information(name, c, context), pose, *self.weight_blocks)
                  for name, pose in poses.items()]
         return sum(fused[1:], fused[0]).gaussian()
 
@@ -202,9 +203,11 @@ class FramedMixture:
         means, covariances = [], []
         for name, pose in self.frame_poses(poses).items():
             local_means, local_covariances = self._local_orientations(name, c)
-            r = pose.rotation
-            means.append(quat.multiply(pose.orientation, local_means))
-            covariances.append(r @ local_covariances @ r.T)
+            if name != BASE:  # the base frame's are already in base axes
+                r = pose.rotation
+                local_means, local_covariances = quat.multiply(pose.orientation, local_means), r @ local_covariances @ r.T
+            means.append(local_means)
+            covariances.append(local_covariances)
         fused = fuse_orientations(np.stack(means, axis=1), np.stack(covariances, axis=1),
                                   initial=np.array([o.mean for o in initial]) if initial else None)
         return tuple(OrientationGaussian(m, s) for m, s in zip(*fused))

@@ -31,8 +31,7 @@ _HAMILTON = _hamilton_tensor()
 
 def multiply(a: ArrayLike, b: ArrayLike) -> NDArray:
     """Hamilton product ``a b`` (rotation ``b`` first, then ``a``), broadcasting over (..., 4)."""
-    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
-    return np.einsum("ijk,...j,...k->...i", _HAMILTON, a, b)
+    return np.einsum("ijk,...j,...k->...i", _HAMILTON, np.asarray(a, dtype=float), np.asarray(b, dtype=float))
 
 
 def conjugate(q: ArrayLike) -> NDArray:
@@ -71,10 +70,14 @@ def relative_rotvec(q: ArrayLike, target: ArrayLike) -> NDArray:
 def to_matrix(q: ArrayLike) -> NDArray:
     """Rotation matrices (..., 3, 3)."""
     q = np.asarray(q, dtype=float)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    if q.shape == (4,):  # one pose (every camera frame): Python floats are several times faster
+        x, y, z, w = q.tolist()
+    else:
+        x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    entries = [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+               2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+               2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]
+    return np.array(entries).reshape(3, 3) if q.shape == (4,) else np.stack(entries, -1).reshape(q.shape[:-1] + (3, 3))
 
 
 def from_matrix(matrix: ArrayLike) -> NDArray:
