@@ -29,6 +29,7 @@ from kp_promp.ros import recorder as recorder_node
 from kp_promp.ros.common import LATCHED, RELIABLE
 
 PARAMETERS_LEARNER = learner_node.PARAMETERS
+PARAMETERS_CONTROLLER = controller_node.PARAMETERS
 
 DRILL = ([0.5, -0.3, 0.0], [0.0, 0.0, 0.19866933, 0.98006658])
 CONFIGURATIONS = [READY_CONFIGURATION + offset for offset in
@@ -45,7 +46,7 @@ class Publisher:
         self.q, self.finger = READY_CONFIGURATION.copy(), 0.04
         self.joint_pub = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
         self.pose_pub = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
-        self.nan = False
+        self.nan, self.camera_on = False, True
         self.timer = ros.node.create_timer(0.005, self.publish)
 
     def publish(self):
@@ -55,6 +56,8 @@ class Publisher:
         message.position = [*map(float, q), self.finger, self.finger]
         message.velocity = [0.0] * 9
         self.joint_pub.publish(message)
+        if not self.camera_on:
+            return
         pose = PoseStamped()
         pose.header.frame_id, pose.header.stamp = "panda_link0", message.header.stamp
         pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = DRILL[0]
@@ -253,6 +256,38 @@ def test_controller_refuses_garbage_and_keeps_running(ros, launch):
     ros.spin_for(0.3)
     assert len(commands) == count
     assert "ignored a joint state" in controller.output()
+    assert controller.alive()
+
+
+def test_controller_reports_a_stale_pose_and_stops_on_request(ros, launch):
+    controller = launch("kp_controller")
+    model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
+    commands, events = [], []
+    ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
+    ros.node.create_subscription(String, "/kp_controller/events", lambda m: events.append(json.loads(m.data)),
+                                 RELIABLE)
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
+    assert ros.spin_until(lambda: "model received" in controller.output(), 10)
+    assert not ros.call(Trigger, "/kp_controller/stop").success  # nothing to stop yet
+    assert ros.call(Trigger, "/kp_controller/start").success
+    assert ros.spin_until(lambda: len(commands) > 20, 10)
+    publisher.camera_on = False  # the camera loses the drill: reported once, the last pose is kept
+    assert ros.spin_until(lambda: any(e["event"] == "stale_pose" for e in events), 10)
+    stale = [e for e in events if e["event"] == "stale_pose"]
+    assert stale[0]["frame"] == "drill" and stale[0]["age"] > PARAMETERS_CONTROLLER["object_pose_timeout"][0]
+    count = len(commands)
+    assert ros.spin_until(lambda: len(commands) > count + 20, 10)  # still commanding
+    response = ros.call(Trigger, "/kp_controller/stop")
+    assert response.success, response.message
+    assert ros.spin_until(lambda: any(e["event"] == "stopped" for e in events), 10)
+    ros.spin_for(0.1)
+    count = len(commands)
+    ros.spin_for(0.3)
+    assert len(commands) == count  # no command after the stop
+    assert len([e for e in events if e["event"] == "stale_pose"]) == 1
+    assert not ros.call(Trigger, "/kp_controller/stop").success
     assert controller.alive()
 
 
