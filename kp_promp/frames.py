@@ -205,7 +205,8 @@ class FramedMixture:
             local_means, local_covariances = self._local_orientations(name, c)
             if name != BASE:  # the base frame's are already in base axes
                 r = pose.rotation
-                local_means, local_covariances = quat.multiply(pose.orientation, local_means), r @ local_covariances @ r.T
+                local_means = quat.multiply(pose.orientation, local_means)
+                local_covariances = r @ local_covariances @ r.T
             means.append(local_means)
             covariances.append(local_covariances)
         fused = fuse_orientations(np.stack(means, axis=1), np.stack(covariances, axis=1),
