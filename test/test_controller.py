@@ -186,6 +186,30 @@ def test_orientation_converges_the_short_way(degrees):
     assert np.all(remaining[:, 2] <= 1e-9) and np.abs(remaining[:, :2]).max() < 1e-9
 
 
+def test_panda_turns_back_the_short_way_from_90_degrees_off(model):
+    """On the Pinocchio Panda, the hand turned 90 degrees about its axis at the start of a skill."""
+    robot, limits = PandaModel(), panda_limits()
+    controller = SkillController(model, robot=robot)
+    q, dq, dt = READY_CONFIGURATION.copy(), np.zeros(7), 0.001
+    q[6] += np.pi / 2  # the last joint turns the hand about its own axis
+    controller.start(q, dq, {"drill": drill_pose(0.5, -0.3, 0.3)})
+    errors = []
+    for _ in range(2500):
+        result = controller.step(q, dq, dt)
+        assert result.torque is not None and np.all(np.abs(result.torque) <= limits.torque), result.reason
+        dq = dq + robot.forward_dynamics(q, dq, result.torque) * dt
+        q = q + dq * dt
+        errors.append(quat.relative_rotvec(quat.from_matrix(robot.forward_kinematics(q)[1]),
+                                           result.reference_orientation))
+    errors = np.array(errors)
+    angle = np.linalg.norm(errors, axis=1)
+    assert angle[0] > np.deg2rad(85) and angle[-1] < np.deg2rad(2)
+    near = np.argmax(angle < np.deg2rad(3))  # from then on it tracks the moving reference
+    assert np.all(np.diff(angle[:near + 1]) <= 1e-9), "the angle to the reference only shrinks"
+    assert np.all(angle[near:] < np.deg2rad(3))
+    assert np.all(errors @ errors[0] > 0), "the rotation left to do keeps its direction: never the long way"
+
+
 def test_angular_velocity_follows_eq_10_and_is_clipped():
     rng = np.random.default_rng(1)
     a, b = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
