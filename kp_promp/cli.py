@@ -123,10 +123,12 @@ def cmd_learn(args: argparse.Namespace) -> dict:
     from kp_promp.model import Regularization, learn
     demos = load_demonstrations(args.demos)
     model = learn(demos, args.v_max, args.a_max, frames=args.frames, components=args.components,
-                  regularization=Regularization(strength=args.regularization), timing_method=args.timing)
+                  regularization=Regularization(strength=args.regularization), timing_method=args.timing,
+                  rest_at_gripper_actions=args.rest_at_gripper_actions)
     model.save(args.output)
     return {"model": str(args.output), "frames": list(model.frames), "components": model.n_components,
-            "durations": model.timing.durations.tolist(), "total_time": model.timing.total}
+            "durations": model.timing.durations.tolist(), "total_time": model.timing.total,
+            "rest_knots": [k + 1 for k in model.timing.rest_knots]}
 
 
 def cmd_info(args: argparse.Namespace) -> None:
@@ -206,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--components", type=int, default=1, help="mixture components (eq. 4)")
     learn.add_argument("--regularization", type=float, default=1.0, help="covariance prior strength")
     learn.add_argument("--timing", choices=("stretch", "joint"), default="stretch", help="common timing method")
+    learn.add_argument("--rest-at-gripper-actions", action=argparse.BooleanOptionalAction, default=True,
+                       help="rest where the gripper acts (default) or pass through those key positions")
     learn.set_defaults(run=cmd_learn)
 
     info = sub.add_parser("info", help="human summary of a model")

@@ -52,6 +52,12 @@ def test_learn_info_predict_plot(demo_files, tmp_path):
     assert out["frames"] == ["base", "drill"] and model.is_file()
     info = run("info", model).stdout
     assert "5 key positions, 6 demonstrations" in info and "frames: base, drill" in info
+    assert out["rest_knots"] == [3] and "rests at key positions [3]" in info  # the grasp closes the gripper
+    passing = tmp_path / "passing.json"
+    out_passing = json.loads(run("learn", *demo_files, "-o", passing, "--v-max", "0.15", "--a-max", "2",
+                                 "--no-rest-at-gripper-actions").stdout)
+    assert out_passing["rest_knots"] == [] and "rests at" not in run("info", passing).stdout
+    assert out_passing["total_time"] < out["total_time"]  # passing through the grasp is faster
     drill = drill_pose(0.55, -0.35, 0.4)
     pose = ",".join(map(str, [*drill.position, *drill.orientation]))
     predicted = json.loads(run("predict", model, "--frame", f"drill={pose}").stdout)
