@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kp_promp.documents import atomic_write_json, read_json, validate_document
+from kp_promp.robot import BASE_FRAME
 from kp_promp.transforms import Pose
 
 __all__ = ["DEMONSTRATION_FORMAT", "DEMONSTRATION_VERSION", "Demonstration", "KeyPose", "check_consistent",
@@ -50,7 +51,6 @@ class Demonstration:
     frames: dict[str, Pose] = field(default_factory=dict)
     context: NDArray = field(default_factory=lambda: np.zeros(0))
     start_joint_positions: NDArray | None = None
-    frame_id: str = "panda_link0"
     source: str = "<memory>"
 
     @property
@@ -69,7 +69,7 @@ class Demonstration:
 
     def to_document(self) -> dict:
         document = {
-            "format": DEMONSTRATION_FORMAT, "version": DEMONSTRATION_VERSION, "frame_id": self.frame_id,
+            "format": DEMONSTRATION_FORMAT, "version": DEMONSTRATION_VERSION, "frame_id": BASE_FRAME,
             "key_positions": [{**k.pose.to_dict(), "gripper": k.gripper, "stamp": float(k.stamp)}
                               for k in self.key_poses],
             "frames": {name: pose.to_dict() for name, pose in self.frames.items()},
@@ -84,14 +84,14 @@ class Demonstration:
         """Validate a parsed JSON document (schema, finite numbers, unit quaternions)."""
         validate_document(document, "demonstration", source)
         try:
-            keys = tuple(KeyPose(Pose.from_dict(k, f"key_positions[{i}]"), k["gripper"], float(k.get("stamp", 0.0)))
+            keys = tuple(KeyPose(Pose.from_dict(k, f"key_positions[{i}]"), k["gripper"], float(k["stamp"]))
                          for i, k in enumerate(document["key_positions"]))
             frames = {name: Pose.from_dict(p, f"frames.{name}") for name, p in document["frames"].items()}
         except ValueError as error:
             raise ValueError(f"{source}: {error}") from None
         start = document.get("start_joint_positions")
         return cls(keys, frames, np.asarray(document.get("context", []), dtype=float),
-                   None if start is None else np.asarray(start, dtype=float), document["frame_id"], source)
+                   None if start is None else np.asarray(start, dtype=float), source)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demonstration:
@@ -106,8 +106,8 @@ class Demonstration:
 def check_consistent(demonstrations: Sequence[Demonstration]) -> None:
     """Refuse a set that cannot be learned together, naming the offending file.
 
-    Every demonstration must have the same number of key positions, the same frame_id,
-    the same context length and the same gripper sequence.
+    Every demonstration must have the same number of key positions, the same context
+    length and the same gripper sequence.
     """
     if not demonstrations:
         raise ValueError("demonstrations: the list is empty (need at least one demonstration)")
@@ -116,8 +116,6 @@ def check_consistent(demonstrations: Sequence[Demonstration]) -> None:
         if len(demo.key_poses) != len(first.key_poses):
             raise ValueError(f"{demo.source}: {len(demo.key_poses)} key positions, but {first.source} has "
                              f"{len(first.key_poses)} (all demonstrations need the same number)")
-        if demo.frame_id != first.frame_id:
-            raise ValueError(f"{demo.source}: frame_id {demo.frame_id!r} differs from {first.frame_id!r}")
         if demo.context.shape != first.context.shape:
             raise ValueError(f"{demo.source}: context has {demo.context.size} values, {first.source} has "
                              f"{first.context.size}")

@@ -35,6 +35,7 @@ from kp_promp.distribution import Gaussian, fit_mixture, responsibilities_of
 from kp_promp.documents import atomic_write_json, parse_json, read_json, validate_document
 from kp_promp.frames import BASE, FrameComponent, FramedMixture, choose_frames, to_frame
 from kp_promp.orientation import OrientationGaussian
+from kp_promp.robot import BASE_FRAME
 from kp_promp.timing import DEFAULT_DWELL, Timing, common_timing
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array, positive_limits
@@ -144,7 +145,7 @@ class KPModel(FramedMixture):
 
     def to_document(self) -> dict:
         return {
-            "format": MODEL_FORMAT, "version": MODEL_VERSION, "frame_id": "panda_link0",
+            "format": MODEL_FORMAT, "version": MODEL_VERSION, "frame_id": BASE_FRAME,
             "n_key_positions": self.n_key_positions, "n_dof": N_DOF, "context_dim": self.context_dim,
             "limits": {"v_max": self.v_max.tolist(), "a_max": self.a_max.tolist()},
             "timing": {"durations": self.timing.durations.tolist(), "rest_knots": list(self.timing.rest_knots),

@@ -34,7 +34,8 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from kp_promp.robot import BASE_FRAME, PandaModel
+from kp_promp.demonstration import Demonstration, KeyPose
+from kp_promp.robot import PandaModel
 from kp_promp.transforms import Pose, interpolate
 from sim_bridge.geometry import MIN_JERK_PEAK, min_jerk
 from sim_bridge.scenarios import ABOVE_BOX_POSES, GRASP_IN_DRILL, PREGRASP_IN_DRILL, RELEASE_POSES, Scenario
@@ -378,14 +379,14 @@ class TeachingResult:
     drill_start: Pose | None = None
     drill_end: Pose | None = None
 
+    def demonstration(self, source: str = "<teacher>") -> Demonstration:
+        """The key positions as the recorder stores them, with the drill's pose at start_demo."""
+        keys = tuple(KeyPose(k.pose, k.gripper, k.stamp) for k in self.key_positions)
+        return Demonstration(keys, {"drill": self.drill_start}, np.zeros(0), self.joint_positions[0, :7].copy(), source)
+
     def document(self) -> dict:
         """The demonstration document of ``msg_schemas/demonstration.schema.json``."""
-        keys = [{"position": k.pose.position.tolist(), "orientation": k.pose.orientation.tolist(),
-                 "gripper": k.gripper, "stamp": k.stamp} for k in self.key_positions]
-        drill = self.drill_start
-        return {"format": "kp_promp/demonstration", "version": 1, "frame_id": BASE_FRAME, "key_positions": keys,
-                "frames": {"drill": {"position": drill.position.tolist(), "orientation": drill.orientation.tolist()}},
-                "context": [], "start_joint_positions": self.joint_positions[0, :7].tolist()}
+        return self.demonstration().to_document()
 
 
 def teach_in_scene(scene, teacher: HandTeacher, update_period: float = 0.005, sample_period: float = 0.01,

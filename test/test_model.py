@@ -221,6 +221,8 @@ def test_corrupt_and_wrong_version_models_are_refused(tmp_path):
     bad["components"][0]["frames"]["base"]["mean"] = [0.0] * 5
     with pytest.raises(ValueError, match=r"components\[0\].frames.base.mean: expected shape"):
         KPModel.from_document(bad)
+    with pytest.raises(ValueError, match=r"\$.frame_id: 'panda_link0' was expected"):
+        KPModel.from_document({**document, "frame_id": "world"})  # positions are in the robot base
     with pytest.raises(ValueError, match=r"\$.timing: 'durations' is a required property"):
         KPModel.from_document({**document, "timing": {"stops": []}})
     with pytest.raises(ValueError, match="needs the pose of"):
@@ -256,6 +258,8 @@ def demo_document():
     (lambda d: d.update(version=7), r"\$.version: 1 was expected"),
     (lambda d: d["frames"]["drill"].pop("position"), r"\$.frames.drill: 'position' is a required property"),
     (lambda d: d.update(key_positions=d["key_positions"][:1]), r"\$.key_positions: .* is too short"),
+    (lambda d: d.update(frame_id="world"), r"\$.frame_id: 'panda_link0' was expected"),
+    (lambda d: d["key_positions"][3].pop("stamp"), r"\$.key_positions\[3\]: 'stamp' is a required property"),
 ])
 def test_invalid_demonstration_files_name_file_and_field(tmp_path, edit, message):
     document = demo_document()

@@ -231,7 +231,7 @@ class RecorderNode(Node):
 
     def _as_demonstration(self, demo: dict) -> Demonstration:
         return Demonstration(tuple(demo["keys"]), dict(demo["frames"]), np.zeros(0), demo["start_joint_positions"],
-                             BASE_FRAME, str(self._path(demo["number"])))
+                             str(self._path(demo["number"])))
 
     def _numbers(self) -> list[int]:
         pattern = re.compile(re.escape(self.prefix) + r"(\d+)\.json")
