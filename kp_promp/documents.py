@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import tempfile
 from functools import lru_cache
 from pathlib import Path
@@ -22,6 +23,9 @@ def parse_json(text: str, source: str) -> object:
         return json.loads(text)
     except json.JSONDecodeError as error:
         raise ValueError(f"{source}: not valid JSON ({error.msg} at line {error.lineno}, column {error.colno})") \
+            from None
+    except (ValueError, RecursionError) as error:  # integers of over 4300 digits; absurdly deep nesting
+        raise ValueError(f"{source}: not a usable JSON document ({type(error).__name__}: {str(error)[:120]})") \
             from None
 
 
@@ -55,10 +59,15 @@ def validate_document(document: object, schema: str, source: str) -> None:
         raise ValueError(f"{source}: {bad}: not a finite number")
 
 
+_LARGEST_FLOAT = sys.float_info.max
+
+
 def _first_non_finite(node: object, path: str = "$") -> str | None:
     """JSON path of the first NaN or infinity (Python's json accepts them)."""
     if isinstance(node, float) and not math.isfinite(node):
         return path
+    if isinstance(node, int) and not isinstance(node, bool) and abs(node) > _LARGEST_FLOAT:
+        return path  # parsed exactly, but it has no float value
     if isinstance(node, dict):
         items = ((f"{path}.{k}", v) for k, v in node.items())
     elif isinstance(node, list):
@@ -68,10 +77,12 @@ def _first_non_finite(node: object, path: str = "$") -> str | None:
     return next((bad for p, v in items if (bad := _first_non_finite(v, p)) is not None), None)
 
 
-def atomic_write_json(path: str | os.PathLike, document: dict) -> Path:
+def atomic_write_json(path: str | os.PathLike, document: dict, exclusive: bool = False) -> Path:
     """Write JSON to ``path`` atomically: a temporary file in the same folder, fsync, rename.
 
-    A crash leaves either the old file or the new one, never half a file.
+    A crash leaves either the old file or the new one, never half a file. ``exclusive``
+    never replaces an existing file: it raises ``FileExistsError`` instead (a hard link
+    either creates the name or fails, atomically).
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -82,7 +93,11 @@ def atomic_write_json(path: str | os.PathLike, document: dict) -> Path:
             stream.write("\n")
             stream.flush()
             os.fsync(stream.fileno())
-        os.replace(temporary, target)
+        if exclusive:
+            os.link(temporary, target)
+            os.unlink(temporary)
+        else:
+            os.replace(temporary, target)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise

@@ -21,7 +21,7 @@ def finite_array(value: ArrayLike, name: str, ndim: int | None = None,
     """
     try:
         array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OverflowError) as error:  # OverflowError: an integer beyond float range
         raise ValueError(f"{name}: not an array of numbers ({error})") from None
     if ndim == 1 and array.ndim == 0:
         array = array.reshape(1)

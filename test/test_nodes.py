@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rclpy.duration import Duration
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Path as NavPath
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
-from synthetic import demo_set
+from synthetic import demo_set, drill_pose, pick_and_place
 
 from kp_promp.demonstration import Demonstration
 from kp_promp.model import KPModel, learn
@@ -46,12 +47,12 @@ class Publisher:
         self.q, self.finger = READY_CONFIGURATION.copy(), 0.04
         self.joint_pub = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
         self.pose_pub = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
-        self.nan, self.camera_on = False, True
+        self.nan, self.camera_on, self.stamp_offset = False, True, 0.0
         self.timer = ros.node.create_timer(0.005, self.publish)
 
     def publish(self):
         message = JointState(name=list(JOINT_NAMES))
-        message.header.stamp = self.ros.node.get_clock().now().to_msg()
+        message.header.stamp = (self.ros.node.get_clock().now() + Duration(seconds=self.stamp_offset)).to_msg()
         q = np.full(7, np.nan) if self.nan else self.q
         message.position = [*map(float, q), self.finger, self.finger]
         message.velocity = [0.0] * 9
@@ -161,7 +162,56 @@ def test_killed_recorder_loses_no_finished_demonstration(ros, launch, tmp_path):
     assert finished.success and "demo_002.json" in finished.message
     assert (tmp_path / "demo_001.json").read_bytes() == first
     assert len(Demonstration.load(tmp_path / "demo_002.json").key_poses) == 5
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo_001.json", "demo_002.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".lock", "demo_001.json", "demo_002.json"]
+    # one recorder per folder: a second one refuses to start and touches nothing
+    second = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path}")
+    assert ros.spin_until(lambda: not second.alive(), 20)
+    assert second.stop() == 2 and "in use by another kp_recorder" in second.output()
+    assert restarted.alive()
+
+
+@pytest.mark.parametrize("damage", ["a directory", "frames as a list", "a 400-digit number", "deep nesting",
+                                    "a bad start configuration"])
+def test_recorder_sets_a_damaged_journal_aside(ros, launch, tmp_path, damage):
+    folder = tmp_path / "demos"
+    folder.mkdir()
+    journal = folder / ".in_progress.json"
+    keys = pick_and_place(drill_pose(0.5, -0.3, 0.1)).to_document()["key_positions"][:2]
+    document = {"number": 1, "start": 0.0, "key_positions": keys, "frames": {}, "start_joint_positions": None}
+    if damage == "a directory":
+        journal.mkdir()
+    elif damage == "frames as a list":
+        journal.write_text(json.dumps({**document, "frames": ["drill"]}))
+    elif damage == "a 400-digit number":
+        journal.write_text(json.dumps(document).replace('"start": 0.0', '"start": ' + "9" * 400))
+    elif damage == "deep nesting":
+        journal.write_text("[" * 100_000 + "]" * 100_000)
+    else:
+        journal.write_text(json.dumps({**document, "start_joint_positions": [0.0, 1.0, 2.0]}))
+    recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={folder}")
+    assert ros.spin_until(lambda: "could not restore" in recorder.output() or not recorder.alive(), 20)
+    assert recorder.alive(), recorder.output()
+    assert not journal.exists() and len(list(folder.glob(".in_progress.json.*.broken"))) == 1
+    assert "no demonstration in progress" in call(ros, "finish_demo").message
+
+
+def test_recorder_drops_the_journal_of_a_demonstration_it_wrote_already(ros, launch, tmp_path):
+    folder = tmp_path / "demos"
+    document = pick_and_place(drill_pose(0.5, -0.3, 0.1)).to_document()
+    Demonstration.from_document(document).save(folder / "demo_001.json")  # written, then killed
+    (folder / ".in_progress.json").write_text(json.dumps(
+        {"number": 1, "start": 0.0, "key_positions": document["key_positions"], "frames": document["frames"],
+         "start_joint_positions": None}))
+    recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={folder}")
+    assert ros.spin_until(lambda: "which was written already" in recorder.output(), 20)
+    assert sorted(p.name for p in folder.iterdir()) == [".lock", "demo_001.json"]
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    assert call(ros, "start_demo").success
+    publisher.finger = float("nan")  # no usable finger joints: the gripper state is unknown
+    ros.spin_for(0.1)
+    refused = call(ros, "insert_here")
+    assert not refused.success and "gripper state is unknown" in refused.message
 
 
 def test_learner_publishes_the_model_the_cli_learns(ros, launch, tmp_path):
@@ -211,6 +261,14 @@ def test_learner_learns_on_finish_follows_the_drill_and_ignores_garbage(ros, lau
     assert not models  # garbage and a failed finish_demo learn nothing
     events.publish(String(data=json.dumps({"event": "finish_demo", "ok": True})))
     assert ros.spin_until(lambda: models and paths, 20)
+    huge = json.loads((tmp_path / "demo_001.json").read_text())
+    huge["key_positions"][0]["position"][0] = 10**400  # exact in JSON, no float: refused, the node lives on
+    (tmp_path / "demo_009.json").write_text(json.dumps(huge))
+    events.publish(String(data=json.dumps({"event": "finish_demo", "ok": True})))
+    assert ros.spin_until(lambda: "demo_009.json: $.key_positions[0].position[0]: not a finite number"
+                          in learner.output(), 20)
+    (tmp_path / "demo_009.json").unlink()
+    assert len(models) == 1 and learner.alive()
 
     def drill_pose(x, value=None):
         message = PoseStamped()
@@ -244,7 +302,14 @@ def test_controller_refuses_garbage_and_keeps_running(ros, launch):
     assert "no model" in ros.call(Trigger, "/kp_controller/start").message
     model_pub.publish(String(data="{not json"))
     assert ros.spin_until(lambda: "ignored a model" in controller.output(), 10)
-    model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
+    document = learn(demo_set(3, 6), 0.15, 2.0).to_document()
+    huge = json.loads(json.dumps(document))
+    huge["components"][0]["frames"]["base"]["mean"][0] = 10**400
+    model_pub.publish(String(data=json.dumps(huge)))
+    assert ros.spin_until(lambda: "mean[0]: not a finite number" in controller.output(), 10)
+    model_pub.publish(String(data="[" * 100_000 + "]" * 100_000))
+    assert ros.spin_until(lambda: "not a usable JSON document (RecursionError" in controller.output(), 10)
+    model_pub.publish(String(data=json.dumps(document)))
     assert ros.spin_until(lambda: "model received" in controller.output(), 10)
     assert ros.call(Trigger, "/kp_controller/start").success
     assert ros.spin_until(lambda: len(commands) > 20, 10)
@@ -257,6 +322,27 @@ def test_controller_refuses_garbage_and_keeps_running(ros, launch):
     assert len(commands) == count
     assert "ignored a joint state" in controller.output()
     assert controller.alive()
+
+
+def test_controller_stops_when_the_stamps_leap_and_refuses_bad_parameters(ros, launch):
+    bad = launch("kp_controller", "--ros-args", "-p", "reference_divider:=0")
+    controller = launch("kp_controller")
+    model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
+    commands = []
+    ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
+    publisher = Publisher(ros)
+    publisher.wait_for_subscriber()
+    model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
+    assert ros.spin_until(lambda: "model received" in controller.output(), 10)
+    assert ros.call(Trigger, "/kp_controller/start").success
+    assert ros.spin_until(lambda: len(commands) > 20, 10)
+    publisher.stamp_offset = 1000.0  # the robot's clock leaps: the skill must not fast-forward
+    assert ros.spin_until(lambda: "stamps jumped by" in controller.output(), 10)
+    ros.spin_for(0.1)
+    count = len(commands)
+    ros.spin_for(0.3)
+    assert len(commands) == count and controller.alive()
+    assert bad.stop() == 2 and "reference_divider must be positive" in bad.output()
 
 
 def test_controller_reports_a_stale_pose_and_stops_on_request(ros, launch):

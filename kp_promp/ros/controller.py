@@ -21,7 +21,8 @@ client ``/gripper/command`` std_srvs/SetBool, called (asynchronously) at the key
 
 Timing: each joint state with a newer stamp is one cycle, ``dt`` the stamp difference (a
 lockstep sim republishing an unchanged state is not answered twice). Joint states that stop
-for ``joint_state_timeout`` (steady clock) stop the run. An object pose whose stamp is more
+for ``joint_state_timeout`` (steady clock), or whose stamps leap by more than that, stop the
+run (the phase never jumps ahead with the clock). An object pose whose stamp is more
 than ``object_pose_timeout`` behind the latest joint state's is kept and reported once
 (stamps, not the wall clock: a lockstep sim's time stands still while it waits); poses are
 ignored while the gripper holds the object (it moves with the hand).
@@ -90,8 +91,9 @@ class ControllerNode(Node):
             gripper_dwell=self.get_parameter("gripper_dwell").value,
             payload_mass=self.get_parameter("payload_mass").value,
             friction_compensation=self.get_parameter("friction_compensation").value)
-        if not self.gains.stiffness > 0 or not self.get_parameter("control_period").value > 0:
-            raise ValueError("stiffness and control_period must be positive")
+        for name in ("stiffness", "control_period", "joint_state_timeout", "start_state_timeout", "reference_divider"):
+            if not self.get_parameter(name).value > 0:
+                raise ValueError(f"{name} must be positive, got {self.get_parameter(name).value!r}")
         self.robot = PandaModel()
         self._log = ThrottledLog(self)
         self.model: KPModel | None = None
@@ -121,7 +123,7 @@ class ControllerNode(Node):
     def _on_model(self, message: String) -> None:
         try:
             model = KPModel.from_json(message.data, "model message")
-        except ValueError as error:
+        except Exception as error:  # noqa: BLE001 - the core raises ValueError; anything else must not kill the node
             self.get_logger().error(f"ignored a model: {error}")
             self._event("refused", what="model", reason=str(error))
             return
@@ -167,6 +169,10 @@ class ControllerNode(Node):
     def _cycle(self, state, stamp) -> None:
         """One control cycle for a new joint state: command, gripper, reference, end."""
         dt = self.get_parameter("control_period").value if self._last_stamp is None else state.stamp - self._last_stamp
+        if dt > self.get_parameter("joint_state_timeout").value:  # the phase must not leap with the stamps
+            self._finish("stopped", f"the joint state stamps jumped by {dt:.3f} s (more than joint_state_timeout): "
+                                    "stopped commanding")
+            return
         self._last_stamp, self._last_cycle = state.stamp, time.monotonic()
         result = self.skill.step(state.q, state.dq, dt, state.finger_width)
         if result.torque is None:

@@ -113,32 +113,33 @@ class LearnerNode(Node):
                                f"T = {model.timing.total:.2f} s, frames {list(model.frames)}")
         return model
 
-    def _on_learn(self, request, response: Trigger.Response) -> Trigger.Response:
+    def _learn_and_report(self) -> tuple[bool, str]:
+        """:meth:`learn`, never raising: success and a message (also logged on failure)."""
         try:
             model = self.learn()
-            response.success = True
-            response.message = (f"learned from {len(model.sources)} demonstrations: durations "
-                                f"{np.round(model.timing.durations, 3).tolist()} s")
         except ValueError as error:
-            response.success, response.message = False, f"not learned: {error}"
-            self.get_logger().error(response.message)
-        except Exception as error:  # noqa: BLE001 - a service must answer whatever happens
-            response.success, response.message = False, f"internal error: {error!r}"
-            self.get_logger().error(response.message)
+            message = f"not learned: {error}"
+        except Exception as error:  # noqa: BLE001 - bad files or parameters must not kill the node
+            message = f"not learned, internal error: {error!r}"
+        else:
+            return True, (f"learned from {len(model.sources)} demonstrations: durations "
+                          f"{np.round(model.timing.durations, 3).tolist()} s")
+        self.get_logger().error(message)
+        return False, message
+
+    def _on_learn(self, request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self._learn_and_report()
         return response
 
     def _on_recorder_event(self, message: String) -> None:
         try:
             event = json.loads(message.data)
             finished = event.get("event") == "finish_demo" and event.get("ok") is True
-        except (json.JSONDecodeError, AttributeError):
+        except (ValueError, RecursionError, AttributeError):
             self._log.warn("event", f"ignored a recorder event that is not a JSON object: {message.data[:80]!r}")
             return
         if finished and len(self._demo_files()) >= self.get_parameter("min_demos").value:
-            try:
-                self.learn()
-            except ValueError as error:
-                self.get_logger().error(f"not learned after finish_demo: {error}")
+            self._learn_and_report()
 
     def _on_frame(self, name: str, message: PoseStamped) -> None:
         try:

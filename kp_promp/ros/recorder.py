@@ -28,14 +28,22 @@ Decisions
   ``gripper_open_width`` (a grasped drill keeps the fingers apart, but not fully open).
 * The task frames' poses of a demonstration are those at the last key position before the
   gripper first closes: after that the object moves with the hand.
-* Nothing finished is ever lost: a finished demonstration is written to a temporary file,
-  synced and renamed; numbering continues after the highest existing file. The demonstration
-  in progress is journalled (atomically) after every key position to ``.in_progress.json``;
-  a recorder restarted after a crash restores it and says so.
+* Nothing finished is ever lost: a finished demonstration is validated as the learner will
+  load it, written to a temporary file, synced and linked to its name, which never replaces
+  an existing file (another number is taken instead); numbering continues after the highest
+  existing file. The demonstration in progress is journalled (atomically) after every key
+  position to ``.in_progress.json``; a recorder restarted after a crash restores it and says
+  so. A journal that cannot be restored is set aside as ``.in_progress.json.<time>.broken``;
+  one whose demonstration was written already (a crash between the two steps) is removed.
+* One recorder per ``demo_dir``: it holds an exclusive lock on ``demo_dir/.lock`` while it
+  runs (released by the kernel, however the process ends); a second one refuses to start.
+* A key position needs the finger joints in the joint state: without them the gripper state
+  is unknown and ``insert_here`` fails.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import re
 import time
@@ -49,11 +57,12 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from kp_promp.demonstration import Demonstration, KeyPose
-from kp_promp.documents import atomic_write_json
+from kp_promp.documents import atomic_write_json, read_json
 from kp_promp.robot import BASE_FRAME, PandaModel
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
                                  frame_pose_from_msg, pose_to_msg, run_node)
 from kp_promp.transforms import Pose
+from kp_promp.validation import finite_array
 
 __all__ = ["PARAMETERS", "RecorderNode", "main"]
 
@@ -66,6 +75,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "gripper_open_width": (0.075, "m: finger width below which the gripper counts as closed"),
 }
 JOURNAL = ".in_progress.json"
+LOCK = ".lock"
 
 
 class RecorderNode(Node):
@@ -83,6 +93,7 @@ class RecorderNode(Node):
             if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
                 raise ValueError(f"frames: {name!r} is not a valid frame name")
         self.demo_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = _lock_folder(self.demo_dir)
         self.robot = PandaModel()
         self._log = ThrottledLog(self)
         self._joint_state = None  # (ArmState, steady receive time)
@@ -161,6 +172,9 @@ class RecorderNode(Node):
         provenance = {"joint_state_stamp": state.stamp}
         if frames is not None:
             provenance["frame_stamps"] = {name: self._frame_poses[name][2] for name in frames}
+        if not np.isfinite(state.finger_width):
+            raise ValueError("the joint state has no finite panda_finger_joint1 and 2 positions: the gripper "
+                             "state is unknown")
         position, rotation = self.robot.forward_kinematics(state.q)
         gripper = "closed" if state.finger_width < self.get_parameter("gripper_open_width").value else "open"
         stamp = self.get_clock().now().nanoseconds * 1e-9 - self._demo_start
@@ -184,12 +198,24 @@ class RecorderNode(Node):
         missing = [f for f in self.frames if f not in self._demo["frames"]]
         if missing:
             raise ValueError(f"no pose of {missing} was recorded with this demonstration")
-        demo = self._as_demonstration(self._demo)
-        path = self._path(self._demo["number"])
-        demo.save(path)
+        document = self._as_demonstration(self._demo).to_document()
+        Demonstration.from_document(document, f"demonstration {self._demo['number']}")  # as the learner loads it
+        path = self._write_new(document)
         (self.demo_dir / JOURNAL).unlink(missing_ok=True)
         self._demo = None
-        return f"wrote {path} ({len(demo.key_poses)} key positions)"
+        return f"wrote {path} ({len(document['key_positions'])} key positions)"
+
+    def _write_new(self, document: dict) -> Path:
+        """Write under the demonstration's number, or the next free one if that is taken."""
+        number = self._demo["number"]
+        while True:
+            try:
+                return atomic_write_json(self._path(number), document, exclusive=True)
+            except FileExistsError:
+                taken, number = self._path(number).name, self._next_number()
+                self.get_logger().warning(f"{taken} exists already (written by someone else): writing "
+                                          f"{self._path(number).name} instead")
+                self._demo["number"] = number
 
     def _discard(self) -> str:
         if self._demo is None:
@@ -259,22 +285,63 @@ class RecorderNode(Node):
 
     def _restore_journal(self) -> None:
         path = self.demo_dir / JOURNAL
-        if not path.exists():
+        if not (path.exists() or path.is_symlink()):
             return
         try:
-            document = json.loads(path.read_text())
-            keys = [KeyPose(Pose.from_dict(k), k["gripper"], float(k["stamp"])) for k in document["key_positions"]]
-            start = document["start_joint_positions"]
-            self._demo = {"number": max(int(document["number"]), self._next_number()), "keys": keys,
-                          "frames": {n: Pose.from_dict(p) for n, p in document["frames"].items()},
-                          "start_joint_positions": None if start is None else np.asarray(start, dtype=float)}
-            self._demo_start = float(document["start"])
-            self.get_logger().warning(f"restored an unfinished demonstration ({len(keys)} key positions) from a "
-                                      "previous run: insert more, finish_demo or discard_demo")
-        except (ValueError, KeyError, TypeError) as error:
-            broken = path.with_suffix(".broken")
-            path.rename(broken)
-            self.get_logger().error(f"could not restore {path} ({error}); kept it as {broken}")
+            document = read_json(path)
+            demo, start = self._journal_contents(document)
+        except Exception as error:  # noqa: BLE001 - whatever the damage: set it aside, start clean
+            broken = self._set_aside(path)
+            self.get_logger().error(f"could not restore {path} ({error}); kept it as {broken.name}")
+            return
+        finished = self._path(demo["number"])
+        if self._holds_keys(finished, document["key_positions"]):
+            path.unlink()
+            self.get_logger().warning(f"removed the journal of {finished.name}, which was written already")
+            return
+        demo["number"] = max(demo["number"], self._next_number())
+        self._demo, self._demo_start = demo, start
+        self.get_logger().warning(f"restored an unfinished demonstration ({len(demo['keys'])} key positions) "
+                                  "from a previous run: insert more, finish_demo or discard_demo")
+
+    def _journal_contents(self, document: object) -> tuple[dict, float]:
+        """The demonstration in progress of a journal, every field checked as a finished file's is."""
+        if not isinstance(document, dict):
+            raise ValueError("not a JSON object")
+        keys = [KeyPose(Pose.from_dict(k, f"key_positions[{i}]"), k["gripper"],
+                        float(finite_array(k["stamp"], f"key_positions[{i}].stamp", shape=())))
+                for i, k in enumerate(document["key_positions"])]
+        frames = document["frames"]
+        unknown = sorted(set(frames) - set(self.frames))
+        if unknown:
+            raise ValueError(f"frames {unknown} are not among this recorder's frames {self.frames}")
+        start = document["start_joint_positions"]
+        number = document["number"]
+        if not isinstance(number, int) or number < 1:
+            raise ValueError(f"number: expected a positive integer, got {number!r}")
+        demo = {"number": number, "keys": keys,
+                "frames": {n: Pose.from_dict(p, f"frames.{n}") for n, p in frames.items()},
+                "start_joint_positions": None if start is None else
+                finite_array(start, "start_joint_positions", shape=(7,))}
+        return demo, float(finite_array(document["start"], "start", shape=()))
+
+    @staticmethod
+    def _holds_keys(path: Path, key_positions: list) -> bool:
+        """Whether the demonstration file ``path`` exists with exactly these key positions."""
+        try:
+            return path.is_file() and read_json(path).get("key_positions") == key_positions
+        except (ValueError, AttributeError):
+            return False
+
+    @staticmethod
+    def _set_aside(path: Path) -> Path:
+        """Rename a damaged journal (file or not) to a name no earlier one has."""
+        stem = f"{path}.{time.strftime('%Y%m%d-%H%M%S')}"
+        broken, k = Path(f"{stem}.broken"), 1
+        while broken.exists():
+            broken, k = Path(f"{stem}.{k}.broken"), k + 1
+        path.rename(broken)
+        return broken
 
     def _publish_keys(self) -> None:
         message = PoseArray()
@@ -283,6 +350,17 @@ class RecorderNode(Node):
         if self._demo is not None:
             message.poses = [pose_to_msg(k.pose) for k in self._demo["keys"]]
         self._key_pub.publish(message)
+
+
+def _lock_folder(folder: Path):
+    """An exclusive lock on ``folder/.lock``, held while the returned file stays open."""
+    handle = open(folder / LOCK, "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise ValueError(f"demo_dir {folder} is in use by another kp_recorder (one recorder per folder)") from None
+    return handle
 
 
 def main(argv: list[str] | None = None) -> int:
