@@ -12,6 +12,7 @@ mcap_player:
     # renamings FROM:=TO, e.g.:
     # remap: ["/joint_states:=/replay/joint_states"]
     clock_frequency: 100.0       # /clock ticks per second of bag time; 0: no /clock
+    max_gap: 10.0                # seconds of bag time without a message; a longer gap is skipped
     wait_for_subscribers: false  # wait until every topic has a subscriber before playing
     wait_timeout: 30.0           # seconds, then fail (exit 1)
     strict: false                # refuse a damaged bag instead of playing what can be recovered

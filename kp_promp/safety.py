@@ -6,8 +6,9 @@ Two layers:
   every joint can still brake (at ``brake_acceleration``) before its position limit
   minus a margin, and never exceeds a fraction of its velocity limit after one step;
   near a limit this acts as damping towards it.
-* :class:`TorqueGuard` refuses non-finite input (no command at all, with a reason),
-  saturates torques at the Panda's limits and limits their rate of change.
+* :class:`TorqueGuard` refuses non-finite input and joint states no Panda can be in (no
+  command at all, with a reason), saturates torques at the Panda's limits and limits their
+  rate of change.
 """
 
 from __future__ import annotations
@@ -19,7 +20,12 @@ from numpy.typing import NDArray
 
 from kp_promp.robot import PandaLimits
 
-__all__ = ["TorqueGuard", "joint_acceleration_bounds"]
+__all__ = ["STATE_POSITION_MARGIN", "STATE_VELOCITY_FACTOR", "TorqueGuard", "joint_acceleration_bounds"]
+
+# A reading beyond the joint range by more than this (rad), or faster than this multiple of the
+# velocity limits, is not a state of the arm: a broken sensor, a wrong joint order, degrees.
+STATE_POSITION_MARGIN = 0.1
+STATE_VELOCITY_FACTOR = 2.0
 
 
 def joint_acceleration_bounds(q: NDArray, dq: NDArray, dt: float, limits: PandaLimits, margin: float = 0.05,
@@ -58,6 +64,19 @@ class TorqueGuard:
         for name, value in arrays.items():
             if value is None or not np.all(np.isfinite(value)):
                 return f"non-finite {name}"
+        return None
+
+    def check_state(self, q: NDArray, dq: NDArray, dt: float) -> str | None:
+        """The reason not to command from this joint state (7,), (7,), or None."""
+        reason = self.check_inputs(q=q, dq=dq, dt=dt)
+        if reason is not None:
+            return reason
+        limits = self.limits
+        if np.any(q < limits.position_lower - STATE_POSITION_MARGIN) or np.any(
+                q > limits.position_upper + STATE_POSITION_MARGIN):
+            return "joint positions outside the Panda's range (radians expected)"
+        if np.any(np.abs(dq) > STATE_VELOCITY_FACTOR * limits.velocity):
+            return f"joint velocities beyond {STATE_VELOCITY_FACTOR:g} times the Panda's limits"
         return None
 
     def apply(self, torque: NDArray) -> tuple[NDArray | None, str | None]:

@@ -274,7 +274,7 @@ class SkillController:
         is carried (the real Franka Hand reports the same as a failed grasp).
         """
         dt = self.dt if dt is None else dt
-        reason = self.guard.check_inputs(q=q, dq=dq, dt=np.array([dt]))
+        reason = self.guard.check_state(q, dq, dt)
         if reason is None and self.weights is None:
             reason = "not started"
         if reason is not None:

@@ -248,6 +248,14 @@ def test_torque_guard_saturates_rate_limits_and_refuses_nan():
     np.testing.assert_allclose(torque, limits.torque)
     assert guard.apply(np.full(7, np.nan)) == (None, "non-finite torque computed")
     assert guard.check_inputs(q=np.array([0.0, np.inf])) == "non-finite q"
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    assert guard.check_state(q, dq, 0.001) is None
+    q[3] = limits.position_upper[3] + 0.09  # within the margin of a reading: commanded (and pushed back)
+    assert guard.check_state(q, dq, 0.001) is None
+    assert "outside the Panda's range" in guard.check_state(np.rad2deg(READY_CONFIGURATION), dq, 0.001)
+    dq[6] = 2.01 * limits.velocity[6]
+    assert "beyond 2 times" in guard.check_state(READY_CONFIGURATION, dq, 0.001)
+    assert guard.check_state(READY_CONFIGURATION, np.zeros(7), np.nan) == "non-finite dt"
 
 
 def test_skill_refuses_non_finite_state(model):

@@ -47,7 +47,7 @@ class Publisher:
         self.q, self.finger = READY_CONFIGURATION.copy(), 0.04
         self.joint_pub = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
         self.pose_pub = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
-        self.nan, self.camera_on, self.stamp_offset = False, True, 0.0
+        self.nan, self.camera_on, self.stamp_offset, self.velocity = False, True, 0.0, 0.0
         self.timer = ros.node.create_timer(0.005, self.publish)
 
     def publish(self):
@@ -55,7 +55,7 @@ class Publisher:
         message.header.stamp = (self.ros.node.get_clock().now() + Duration(seconds=self.stamp_offset)).to_msg()
         q = np.full(7, np.nan) if self.nan else self.q
         message.position = [*map(float, q), self.finger, self.finger]
-        message.velocity = [0.0] * 9
+        message.velocity = [self.velocity] * 7 + [0.0, 0.0]
         self.joint_pub.publish(message)
         if not self.camera_on:
             return
@@ -343,6 +343,19 @@ def test_controller_stops_when_the_stamps_leap_and_refuses_bad_parameters(ros, l
     ros.spin_for(0.3)
     assert len(commands) == count and controller.alive()
     assert bad.stop() == 2 and "reference_divider must be positive" in bad.output()
+    # joint velocities no Panda reaches: no command is sent, the run ends
+    events = []
+    subscription = ros.node.create_subscription(String, "/kp_controller/events",
+                                                lambda m: events.append(json.loads(m.data)), RELIABLE)
+    publisher.stamp_offset, publisher.velocity = 0.0, 1e200
+    assert ros.spin_until(lambda: subscription.get_publisher_count() > 0, 20)
+    ros.spin_for(0.1)  # states with the new stamps and velocities
+    assert ros.call(Trigger, "/kp_controller/start").success
+    assert ros.spin_until(lambda: "no command could be sent" in controller.output(), 10)
+    ros.spin_for(0.2)
+    refused = [e for e in events if e["event"] == "refused"]
+    assert len(refused) == 1 and "beyond 2 times the Panda's limits" in refused[0]["reason"], refused
+    assert len(commands) == count and controller.alive()
 
 
 def test_controller_reports_a_stale_pose_and_stops_on_request(ros, launch):
@@ -350,10 +363,11 @@ def test_controller_reports_a_stale_pose_and_stops_on_request(ros, launch):
     model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
     commands, events = [], []
     ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
-    ros.node.create_subscription(String, "/kp_controller/events", lambda m: events.append(json.loads(m.data)),
-                                 RELIABLE)
+    subscription = ros.node.create_subscription(String, "/kp_controller/events",
+                                                lambda m: events.append(json.loads(m.data)), RELIABLE)
     publisher = Publisher(ros)
     publisher.wait_for_subscriber()
+    assert ros.spin_until(lambda: subscription.get_publisher_count() > 0, 20)
     model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
     assert ros.spin_until(lambda: "model received" in controller.output(), 10)
     assert not ros.call(Trigger, "/kp_controller/stop").success  # nothing to stop yet

@@ -299,12 +299,42 @@ def qos_profiles_yaml(profiles: Sequence[QoSProfile]) -> str:
     return yaml_cpp_dump([qos_to_dict(profile) for profile in profiles])
 
 
+def _yaml_problem(error: yaml.YAMLError) -> str:
+    """A YAML error on one line: the problem and where (PyYAML's own text spans several lines)."""
+    if isinstance(error, yaml.MarkedYAMLError):
+        problem = error.problem or error.context or "invalid YAML"
+        mark = error.problem_mark or error.context_mark
+        return f"{problem} (line {mark.line + 1}, column {mark.column + 1})" if mark else problem
+    return str(error).splitlines()[0] if str(error) else type(error).__name__
+
+
+def _safe_load(text: str, what: str) -> Any:
+    """``yaml.safe_load``; ValueError naming ``what`` if the text is not YAML."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f"{what} is not valid YAML: {_yaml_problem(error)}") from None
+
+
 def qos_profiles_from_yaml(text: str) -> list[QoSProfile]:
-    """Parse ``offered_qos_profiles`` metadata (empty text: no profiles)."""
-    entries = yaml.safe_load(text) if text.strip() else []
+    """Parse ``offered_qos_profiles`` metadata (empty text: no profiles).
+
+    Raises
+    ------
+    ValueError
+        If the text is not YAML, not a list, or an entry is not a QoS profile as rosbag2 writes it.
+    """
+    entries = _safe_load(text, "offered_qos_profiles") if text.strip() else []
     if not isinstance(entries, list):
         raise ValueError(f"offered_qos_profiles is not a YAML list: {text[:80]!r}")
-    return [qos_from_dict(entry) for entry in entries]
+    profiles = []
+    for index, entry in enumerate(entries):
+        try:
+            profiles.append(qos_from_dict(entry))
+        except (KeyError, TypeError, ValueError, AttributeError) as error:
+            raise ValueError(f"offered_qos_profiles[{index}] is not a QoS profile ({type(error).__name__}: "
+                             f"{error}): {str(entry)[:80]!r}") from None
+    return profiles
 
 
 def adapt_request_to_offers(offers: Sequence[QoSProfile], depth: int) -> QoSProfile:
@@ -689,8 +719,34 @@ class BagCorruptError(Exception):
                          "read with strict=False to use them")
 
 
+def _metadata_file_names(metadata: Path) -> list[str]:
+    """``relative_file_paths`` of a rosbag2 ``metadata.yaml``; ValueError if the file is not one."""
+    try:
+        text = metadata.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{metadata} is not a rosbag2 metadata file: not UTF-8 text ({error.reason})") from None
+    info = _safe_load(text, str(metadata)) or {}
+    if not isinstance(info, dict):
+        raise ValueError(f"{metadata} is not a rosbag2 metadata file: a YAML {type(info).__name__}, not a mapping")
+    bag_info = info.get("rosbag2_bagfile_information") or {}
+    if not isinstance(bag_info, dict):
+        raise ValueError(f"{metadata}: rosbag2_bagfile_information is a {type(bag_info).__name__}, not a mapping")
+    names = bag_info.get("relative_file_paths") or []
+    if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+        raise ValueError(f"{metadata}: relative_file_paths is not a list of file names: {str(names)[:80]!r}")
+    return names
+
+
 def resolve_bag_file(path: str | os.PathLike) -> Path:
-    """The .mcap file of ``path``: the file itself, or the one file of a bag directory."""
+    """The .mcap file of ``path``: the file itself, or the one file of a bag directory.
+
+    Raises
+    ------
+    FileNotFoundError
+        If there is nothing at ``path``.
+    ValueError
+        If the directory does not hold exactly one .mcap file, or its ``metadata.yaml`` is damaged.
+    """
     path = Path(path)
     if path.is_file():
         return path
@@ -698,9 +754,7 @@ def resolve_bag_file(path: str | os.PathLike) -> Path:
         raise FileNotFoundError(f"no bag at {path}")
     metadata = path / "metadata.yaml"
     if metadata.is_file():
-        info = yaml.safe_load(metadata.read_text(encoding="utf-8")) or {}
-        names = (info.get("rosbag2_bagfile_information") or {}).get("relative_file_paths") or []
-        files = [path / Path(name).name for name in names]
+        files = [path / Path(name).name for name in _metadata_file_names(metadata)]
     else:
         files = sorted(path.glob("*.mcap"))
     if len(files) != 1 or files[0].suffix != ".mcap":

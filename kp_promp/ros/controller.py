@@ -22,7 +22,8 @@ client ``/gripper/command`` std_srvs/SetBool, called (asynchronously) at the key
 Timing: each joint state with a newer stamp is one cycle, ``dt`` the stamp difference (a
 lockstep sim republishing an unchanged state is not answered twice). Joint states that stop
 for ``joint_state_timeout`` (steady clock), or whose stamps leap by more than that, stop the
-run (the phase never jumps ahead with the clock). An object pose whose stamp is more
+run (the phase never jumps ahead with the clock); so do cycles that refuse to command (a
+non-finite result) for that long, reported once per reason as a ``refused`` event. An object pose whose stamp is more
 than ``object_pose_timeout`` behind the latest joint state's is kept and reported once
 (stamps, not the wall clock: a lockstep sim's time stands still while it waits); poses are
 ignored while the gripper holds the object (it moves with the hand).
@@ -103,6 +104,8 @@ class ControllerNode(Node):
         self._filters: dict[str, PoseFilter] = {}
         self._last_stamp: float | None = None
         self._last_cycle = 0.0  # steady time of the last cycle: the watchdog's reference
+        self._last_command = 0.0  # steady time of the last command sent
+        self._refusal: str | None = None  # the reason of the current run of refused cycles
         self._cycles = 0
         self._stale_reported: set[str] = set()
         self._command_pub = self.create_publisher(Float64MultiArray, "/effort_controller/commands", RELIABLE)
@@ -177,9 +180,12 @@ class ControllerNode(Node):
         result = self.skill.step(state.q, state.dq, dt, state.finger_width)
         if result.torque is None:
             self._log.warn("refused", f"no command: {result.reason}")
-            self._event("refused", what="command", reason=result.reason)
+            if result.reason != self._refusal:  # one event per run of refusals, not one per cycle
+                self._refusal = result.reason
+                self._event("refused", what="command", reason=result.reason)
             return
         self._command_pub.publish(Float64MultiArray(data=result.torque.tolist()))
+        self._last_command, self._refusal = time.monotonic(), None
         for event in result.events:
             self._command_gripper(event.action == "close", event.key)
         self._cycles += 1
@@ -209,6 +215,7 @@ class ControllerNode(Node):
             self.get_logger().warning(response.message)
             return response
         self.skill, self._last_stamp, self._cycles = skill, None, 0
+        self._last_command, self._refusal = time.monotonic(), None
         self._event("started", duration=self.model.timing.total)
         for event in events:
             self._command_gripper(event.action == "close", event.key)
@@ -253,6 +260,10 @@ class ControllerNode(Node):
         age = time.monotonic() - self._last_cycle
         if age > self.get_parameter("joint_state_timeout").value:
             self._finish("stopped", f"no new joint state for {age:.2f} s: stopped commanding")
+            return
+        silent = time.monotonic() - self._last_command
+        if silent > self.get_parameter("joint_state_timeout").value:
+            self._finish("stopped", f"no command could be sent for {silent:.2f} s ({self._refusal}): stopped")
             return
         timeout = self.get_parameter("object_pose_timeout").value
         now = self._joint_state[0].stamp  # robot time: sim time in simulation, where a waiting sim stands still

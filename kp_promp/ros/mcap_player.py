@@ -18,6 +18,8 @@ Parameters (defaults in ``config/mcap_player.yaml``; command line options win):
   --remap`` passes) work as well, applied to the publisher names after these.
 - ``clock_frequency`` (double, 100 Hz): publish ``/clock`` every 1/f seconds of *bag* time, so nodes
   with ``use_sim_time`` follow the bag; 0 disables it. A recorded ``/clock`` that is played replaces it.
+- ``max_gap`` (double, 10 s, > 0): a longer stretch of bag time without a message to play is skipped
+  (see Timing).
 - ``wait_for_subscribers`` (bool, false) and ``wait_timeout`` (double, 30 s): before playing, wait
   until every topic has a subscriber (fail after the timeout).
 - ``strict`` (bool, false): refuse a damaged (truncated or corrupt) bag instead of playing what can
@@ -30,14 +32,23 @@ reliable, keep last 1: compatible with reliable and best-effort (rclpy/rclcpp ti
 subscribers, and never blocking.
 
 Timing: messages are published in log-time order at ``start + (t - t_first) / rate`` of the monotonic
-clock. With ``rate`` 0, after every 10 messages on a topic (the publisher's history) the player waits
+clock, minus the gaps skipped so far. A gap is skipped, on purpose, when the next message to play
+(or the first one, counted from the start offset) is more than ``max_gap`` of bag time after the
+previous one: the player warns once, publishes that message straight after the previous one and
+jumps ``/clock`` to its log time, instead of waiting through the gap (``rate`` > 0) or publishing a
+``/clock`` tick for every period of it (``rate`` 0). A damaged or stitched bag can hold one absurd
+log time (years ahead), which would otherwise hang the player; a deliberate pause in a recording
+is kept up to ``max_gap``, so raise it to replay longer ones faithfully.
+With ``rate`` 0, after every 10 messages on a topic (the publisher's history) the player waits
 until all reliable subscriptions have acknowledged them, so none is overwritten before delivery;
 Fast DDS piggybacks a heartbeat on the sample that fills the history, so such a window is
 acknowledged within the readers' response delay (about 5 ms), not its 3 s heartbeat period.
 Before exiting, the player waits for every message to be acknowledged (up to that heartbeat period
 for the last partial window, at most 5 s).
 Exit code 0 when done or stopped by SIGINT/SIGTERM, 1 on an error (no bag, nothing to play, damaged
-bag with ``strict``, no subscribers within ``wait_timeout``).
+bag with ``strict``, no subscribers within ``wait_timeout``), reported on one log line. A topic the
+player cannot publish (unknown type, unreadable ``offered_qos_profiles``, invalid topic name) is
+left out with a warning naming it; if that leaves nothing, that is the error.
 
 From Python: ``McapPlayer([Parameter("bag", value=path), Parameter("rate", value=0.0)],
 context=context).play(threading.Event())`` blocks until done (it needs no spinning; run it in a
@@ -58,6 +69,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.context import Context
 from rclpy.duration import Duration
+from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.publisher import Publisher
@@ -129,11 +141,17 @@ class McapPlayer(Node):
         self.declare_parameter("wait_for_subscribers", False)
         self.declare_parameter("wait_timeout", 30.0)
         self.declare_parameter("strict", False)
+        self.declare_parameter("max_gap", 10.0)
         self._rate = self.get_parameter("rate").value
         if self._rate < 0:
             raise ValueError(f"rate must be >= 0, not {self._rate}")
+        self._max_gap = int(self.get_parameter("max_gap").value * 1e9)
+        if self._max_gap <= 0:
+            raise ValueError(f"max_gap must be > 0 s, not {self.get_parameter('max_gap').value}")
         self._outputs: dict[str, _Output] = {}
         self._clock: Publisher | None = None
+        self._gap_warned = False
+        self._clock_warned = False
 
     def _value(self, name: str):
         return self.get_parameter(name).value
@@ -176,7 +194,14 @@ class McapPlayer(Node):
                 self.get_logger().warning(f"Not playing {topic}: {error}")
                 continue
             name = remap.get(topic, topic)
-            self._outputs[topic] = _Output(self.create_publisher(msg_type, name, qos))
+            try:
+                self._outputs[topic] = _Output(self.create_publisher(msg_type, name, qos))
+            except NameValidationException as error:
+                reason = str(error).splitlines()[0].rstrip(":")  # the rest repeats the name, marking the fault
+                if name != topic:
+                    raise ValueError(f"remap {topic}:={name}: {reason}") from None
+                self.get_logger().warning(f"Not playing {topic!r} of {summary.path}: {reason}")
+                continue
             self.get_logger().info(f"{topic} -> {self._outputs[topic].publisher.topic_name} ({info.type_name}, "
                                    f"{qos.reliability.name.lower()}, {qos.durability.name.lower()})")
         published = {output.publisher.topic_name for output in self._outputs.values()}
@@ -199,18 +224,56 @@ class McapPlayer(Node):
 
     # playback --------------------------------------------------------------------------------
 
-    def _events(self, messages: Iterator[RawMessage], start: int) -> Iterator[tuple[int, RawMessage | None]]:
-        """The messages from bag time ``start`` on, with /clock ticks (None) merged in bag-time order."""
+    def _events(self, messages: Iterator[RawMessage], start: int) -> Iterator[tuple[int, int, RawMessage | None]]:
+        """The messages from bag time ``start`` on, with /clock ticks (None) merged in bag-time order.
+
+        Parameters
+        ----------
+        messages
+            The bag's messages in log-time order.
+        start
+            Bag time (ns) to play from.
+
+        Yields
+        ------
+        tuple[int, int, RawMessage | None]
+            ``(play_time, bag_time, message)``: when to publish, in nanoseconds of bag time from
+            ``start`` with the skipped gaps (longer than ``max_gap``) taken out; the bag time; the
+            message, or None for a /clock tick at that bag time.
+        """
         frequency = self._value("clock_frequency")
-        period = int(1e9 / frequency) if self._clock is not None else None
-        tick = start
+        period = max(1, int(1e9 / frequency)) if self._clock is not None else None
+        tick = previous = start
+        skipped = 0
         for message in messages:
             if message.log_time < start:
                 continue
+            gap = message.log_time - previous
+            if gap > self._max_gap:
+                self._warn_gap(gap, message)
+                skipped += gap
+                tick = max(tick, message.log_time)  # no ticks in the gap: /clock jumps to the message
             while period is not None and tick <= message.log_time:
-                yield tick, None
+                yield tick - start - skipped, tick, None
                 tick += period
-            yield message.log_time, message
+            yield message.log_time - start - skipped, message.log_time, message
+            previous = message.log_time
+
+    def _warn_gap(self, gap: int, message: RawMessage) -> None:
+        if not self._gap_warned:
+            self._gap_warned = True
+            self.get_logger().warning(
+                f"{gap / 1e9:.6g} s of bag time without a message before {message.topic} at log time "
+                f"{message.log_time} ns; skipping it and any other gap over max_gap "
+                f"({self._max_gap / 1e9:g} s): /clock jumps, the message is published at once")
+
+    def _publish_clock(self, bag_time: int) -> None:
+        if 0 <= bag_time < 2**31 * 10**9:
+            self._clock.publish(_clock_message(bag_time))
+        elif not self._clock_warned:  # builtin_interfaces/Time.sec is int32: it would wrap around
+            self._clock_warned = True
+            self.get_logger().warning(f"Bag time {bag_time} ns does not fit in /clock (int32 seconds); "
+                                      "not publishing /clock for such times")
 
     def _publish(self, message: RawMessage) -> None:
         output = self._outputs[message.topic]
@@ -233,12 +296,12 @@ class McapPlayer(Node):
         origin = time.monotonic_ns()
         published = 0
         messages = read_raw(summary.path, list(self._outputs), strict=False, logger=None)
-        for bag_time, message in self._events(messages, start):
-            due = origin + (bag_time - start) / self._rate if self._rate > 0 else origin
+        for play_time, bag_time, message in self._events(messages, start):
+            due = origin + play_time / self._rate if self._rate > 0 else origin
             if stop.wait(max(0.0, (due - time.monotonic_ns()) / 1e9)):
                 break
             if message is None:
-                self._clock.publish(_clock_message(bag_time))
+                self._publish_clock(bag_time)
             else:
                 self._publish(message)
                 published += 1
@@ -252,7 +315,8 @@ class McapPlayer(Node):
         topics = self._selected(summary)
         self._create_publishers(summary, topics)
         if not self._outputs:
-            self.get_logger().error(f"Nothing to play: no messages on the selected topics of {summary.path}")
+            self.get_logger().error(f"Nothing to play: no messages on the selected (playable) topics of "
+                                    f"{summary.path}")
             return 1
         if self._value("wait_for_subscribers") and not self._wait_for_subscribers(stop):
             return 0 if stop.is_set() else 1
