@@ -183,6 +183,9 @@ def fit_mixture(samples: ArrayLike, responsibilities: ArrayLike, prior_std: Arra
     if not 0 <= 3 * n_blocks <= x.shape[1]:
         raise ValueError(f"n_blocks: {n_blocks} blocks of 3 do not fit {x.shape[1]} dimensions")
     counts = r.sum(axis=0)
+    if np.any(counts < 1e-6 * x.shape[0]):  # e.g. identical demonstrations: fewer modes than components
+        raise ValueError(f"components: {int(np.sum(counts < 1e-6 * x.shape[0]))} of {r.shape[1]} mixture "
+                         "components explain none of the demonstrations; learn with fewer components")
     components = []
     for c in range(r.shape[1]):
         mean = r[:, c] @ x / counts[c]

@@ -243,6 +243,8 @@ def test_bad_demonstration_sets_are_refused():
         learn(demos, V_MAX, A_MAX, components=0)
     with pytest.raises(ValueError, match="components: 5 mixture components need at least"):
         learn(demos, V_MAX, A_MAX, components=5)
+    with pytest.warns(Warning), pytest.raises(ValueError, match="components: 1 of 2 mixture components explain none"):
+        learn([demos[0]] * 4, V_MAX, A_MAX, components=2)  # one mode, shown four times
 
 
 def demo_document():

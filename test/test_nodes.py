@@ -75,6 +75,18 @@ def call(ros, name):
     return ros.call(Trigger, f"/kp_recorder/{name}")
 
 
+def wait_for_recorder(ros):
+    """Until a newly started recorder's latched key positions arrive: its services are matched.
+
+    The endpoints of a recorder of an earlier test can linger in discovery; a call that only
+    waits for the service to be ready may go to that one and never be answered.
+    """
+    keys = []
+    subscription = ros.node.create_subscription(PoseArray, "/kp_recorder/key_positions", keys.append, LATCHED)
+    assert ros.spin_until(lambda: keys, 20)
+    ros.node.destroy_subscription(subscription)
+
+
 def teach(ros, publisher, configurations=CONFIGURATIONS, fingers=FINGERS):
     assert call(ros, "start_demo").success
     for q, finger in zip(configurations, fingers):
@@ -192,6 +204,7 @@ def test_recorder_sets_a_damaged_journal_aside(ros, launch, tmp_path, damage):
     assert ros.spin_until(lambda: "could not restore" in recorder.output() or not recorder.alive(), 20)
     assert recorder.alive(), recorder.output()
     assert not journal.exists() and len(list(folder.glob(".in_progress.json.*.broken"))) == 1
+    wait_for_recorder(ros)
     assert "no demonstration in progress" in call(ros, "finish_demo").message
 
 
@@ -207,6 +220,7 @@ def test_recorder_drops_the_journal_of_a_demonstration_it_wrote_already(ros, lau
     assert sorted(p.name for p in folder.iterdir()) == [".lock", "demo_001.json"]
     publisher = Publisher(ros)
     publisher.wait_for_subscriber()
+    wait_for_recorder(ros)
     assert call(ros, "start_demo").success
     publisher.finger = float("nan")  # no usable finger joints: the gripper state is unknown
     ros.spin_for(0.1)
@@ -280,6 +294,9 @@ def test_learner_learns_on_finish_follows_the_drill_and_ignores_garbage(ros, lau
 
     drill.publish(drill_pose(0.5, value=float("nan")))
     assert ros.spin_until(lambda: "ignored a pose of drill" in learner.output(), 10)
+    ros.spin_for(1.05)  # warnings of one kind are throttled to one per second
+    drill.publish(drill_pose(1e12))
+    assert ros.spin_until(lambda: "/drill/pose is 1e+12 m from panda_link0, more than 5.0 m" in learner.output(), 10)
     count = len(paths)
     drill.publish(drill_pose(0.5))
     assert ros.spin_until(lambda: len(paths) > count, 10)

@@ -30,8 +30,8 @@ from sensor_msgs.msg import JointState
 from kp_promp.robot import ARM_JOINTS, BASE_FRAME, FINGER_JOINTS
 from kp_promp.transforms import Pose
 
-__all__ = ["LATCHED", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state", "declare_parameters",
-           "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
+__all__ = ["LATCHED", "MAX_FRAME_DISTANCE", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state",
+           "declare_parameters", "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
 
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -39,6 +39,7 @@ RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Rel
                       durability=DurabilityPolicy.VOLATILE)
 SENSOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                     durability=DurabilityPolicy.VOLATILE)
+MAX_FRAME_DISTANCE = 5.0  # m from the base; the Panda reaches 0.855 m, a camera sees a few metres
 
 
 class ArmState:
@@ -85,11 +86,16 @@ def pose_from_msg(message: PoseMsg, name: str = "pose") -> Pose:
 def frame_pose_from_msg(message: PoseStamped, frame: str) -> Pose:
     """The pose of task frame ``frame`` from a PoseStamped in the base frame, validated.
 
-    Raises ``ValueError`` for another ``frame_id`` (there is no tf here) or a bad pose.
+    Raises ``ValueError`` for another ``frame_id`` (there is no tf here), a bad pose or one
+    farther than :data:`MAX_FRAME_DISTANCE` from the base (no object a Panda works on is).
     """
     if message.header.frame_id not in ("", BASE_FRAME):
         raise ValueError(f"frame_id {message.header.frame_id!r}, expected {BASE_FRAME!r}")
-    return pose_from_msg(message.pose, f"/{frame}/pose")
+    pose = pose_from_msg(message.pose, f"/{frame}/pose")
+    distance = float(np.linalg.norm(pose.position))
+    if distance > MAX_FRAME_DISTANCE:
+        raise ValueError(f"/{frame}/pose is {distance:.3g} m from {BASE_FRAME}, more than {MAX_FRAME_DISTANCE} m")
+    return pose
 
 
 def pose_to_msg(pose: Pose) -> PoseMsg:
