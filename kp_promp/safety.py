@@ -13,7 +13,9 @@ Two layers:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,18 +68,25 @@ class TorqueGuard:
                 return f"non-finite {name}"
         return None
 
+    @cached_property
+    def _plausible(self) -> tuple[NDArray, NDArray, NDArray]:
+        """Lower and upper joint positions and the speed (7,) a joint state may have."""
+        limits = self.limits
+        return (limits.position_lower - STATE_POSITION_MARGIN, limits.position_upper + STATE_POSITION_MARGIN,
+                STATE_VELOCITY_FACTOR * limits.velocity)
+
     def check_state(self, q: NDArray, dq: NDArray, dt: float) -> str | None:
         """The reason not to command from this joint state (7,), (7,), or None."""
+        lower, upper, speed = self._plausible
+        # one pass for the 1 kHz loop: comparisons with NaN are false, so this also refuses them
+        if np.all((lower <= q) & (q <= upper)) and np.all(np.abs(dq) <= speed) and math.isfinite(dt):
+            return None
         reason = self.check_inputs(q=q, dq=dq, dt=dt)
         if reason is not None:
             return reason
-        limits = self.limits
-        if np.any(q < limits.position_lower - STATE_POSITION_MARGIN) or np.any(
-                q > limits.position_upper + STATE_POSITION_MARGIN):
+        if np.any(q < lower) or np.any(q > upper):
             return "joint positions outside the Panda's range (radians expected)"
-        if np.any(np.abs(dq) > STATE_VELOCITY_FACTOR * limits.velocity):
-            return f"joint velocities beyond {STATE_VELOCITY_FACTOR:g} times the Panda's limits"
-        return None
+        return f"joint velocities beyond {STATE_VELOCITY_FACTOR:g} times the Panda's limits"
 
     def apply(self, torque: NDArray) -> tuple[NDArray | None, str | None]:
         """Saturated, rate-limited torque (7,), or ``(None, reason)`` when non-finite.
