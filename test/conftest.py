@@ -40,6 +40,11 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 import pytest  # noqa: E402
 
 
+def pytest_unconfigure(config):
+    if _domain_lock is not None:
+        _domain_lock.close()  # the domain is free again (the OS would release it at exit anyway)
+
+
 @pytest.fixture
 def ros():
     """The test's own rclpy node (see ros_testing.RosTestNode)."""

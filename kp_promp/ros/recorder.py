@@ -113,6 +113,10 @@ class RecorderNode(Node):
         self._publish_keys()
         self.get_logger().info(f"recording to {self.demo_dir} (next: {self._next_path().name}), frames {self.frames}")
 
+    def close(self) -> None:
+        """Release the lock on ``demo_dir`` (the OS would when the process ends)."""
+        self._lock.close()
+
     # -- inputs ----------------------------------------------------------------------------
 
     def _on_joint_state(self, message: JointState) -> None:
