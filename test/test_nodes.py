@@ -309,13 +309,19 @@ def test_learner_learns_on_finish_follows_the_drill_and_ignores_garbage(ros, lau
     assert learner.alive()
 
 
-def test_controller_refuses_garbage_and_keeps_running(ros, launch):
-    controller = launch("kp_controller")
+def controller_under_test(ros, launch, *args):
+    """A kp_controller process, a latched model publisher, the commands it sends and a robot."""
+    controller = launch("kp_controller", *args)
     model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
     commands = []
     ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
     publisher = Publisher(ros)
     publisher.wait_for_subscriber()
+    return controller, model_pub, commands, publisher
+
+
+def test_controller_refuses_garbage_and_keeps_running(ros, launch):
+    controller, model_pub, commands, publisher = controller_under_test(ros, launch)
     assert "no model" in ros.call(Trigger, "/kp_controller/start").message
     model_pub.publish(String(data="{not json"))
     assert ros.spin_until(lambda: "ignored a model" in controller.output(), 10)
@@ -343,12 +349,7 @@ def test_controller_refuses_garbage_and_keeps_running(ros, launch):
 
 def test_controller_stops_when_the_stamps_leap_and_refuses_bad_parameters(ros, launch):
     bad = launch("kp_controller", "--ros-args", "-p", "reference_divider:=0")
-    controller = launch("kp_controller")
-    model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
-    commands = []
-    ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
-    publisher = Publisher(ros)
-    publisher.wait_for_subscriber()
+    controller, model_pub, commands, publisher = controller_under_test(ros, launch)
     model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
     assert ros.spin_until(lambda: "model received" in controller.output(), 10)
     assert ros.call(Trigger, "/kp_controller/start").success
@@ -376,14 +377,10 @@ def test_controller_stops_when_the_stamps_leap_and_refuses_bad_parameters(ros, l
 
 
 def test_controller_reports_a_stale_pose_and_stops_on_request(ros, launch):
-    controller = launch("kp_controller")
-    model_pub = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
-    commands, events = [], []
-    ros.node.create_subscription(Float64MultiArray, "/effort_controller/commands", commands.append, RELIABLE)
+    controller, model_pub, commands, publisher = controller_under_test(ros, launch)
+    events = []
     subscription = ros.node.create_subscription(String, "/kp_controller/events",
                                                 lambda m: events.append(json.loads(m.data)), RELIABLE)
-    publisher = Publisher(ros)
-    publisher.wait_for_subscriber()
     assert ros.spin_until(lambda: subscription.get_publisher_count() > 0, 20)
     model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
     assert ros.spin_until(lambda: "model received" in controller.output(), 10)
