@@ -401,7 +401,7 @@ def _map(pool, function, tasks: list, progress: str) -> list:
 
 def run_study(config: StudyConfig) -> dict:
     """Teach, learn and evaluate every participant; returns all raw results (JSON-ready)."""
-    started = time.perf_counter()
+    started, code = time.perf_counter(), _code_version()  # the code the workers load now, not at the end
     participants = [draw_participant(m, i, config.seed) for m in METHODS for i in range(config.participants)]
     context = multiprocessing.get_context("spawn")
     with context.Pool(config.workers, initializer=_init_worker) as pool:
@@ -413,7 +413,7 @@ def run_study(config: StudyConfig) -> dict:
     results = {
         "config": {**asdict(config), "tests": list(config.tests)},
         "settings": _settings(),
-        "code": _code_version(),
+        "code": code,
         "participants": [{"name": p.name, "method": p.method, "seed": p.seed, "order": list(p.order),
                           "style": asdict(p.style)} for p in participants],
         "demonstrations": [r.summary() for r in teaching],
