@@ -39,9 +39,7 @@ class RosClient:
         return predicate()
 
     def spin_for(self, seconds: float) -> None:
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
+        self.spin_until(lambda: False, seconds)
 
     def call(self, srv_type, name: str, request=None, timeout: float = 15.0):
         """Call a service and return the response (waits for the server first)."""

@@ -31,7 +31,7 @@ from kp_promp.robot import ARM_JOINTS, BASE_FRAME, FINGER_JOINTS
 from kp_promp.transforms import Pose
 
 __all__ = ["LATCHED", "MAX_FRAME_DISTANCE", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state",
-           "declare_parameters", "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
+           "declare_parameters", "stamp_seconds", "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
 
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -73,8 +73,12 @@ def arm_state(message: JointState) -> ArmState:
         raise ValueError("joint state: non-finite position or velocity of an arm joint")
     fingers = [index[j] for j in FINGER_JOINTS if j in index]
     width = float(np.sum(position[fingers])) if len(fingers) == len(FINGER_JOINTS) else float("nan")
-    stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
-    return ArmState(q, dq, width, stamp)
+    return ArmState(q, dq, width, stamp_seconds(message.header))
+
+
+def stamp_seconds(header) -> float:
+    """A std_msgs/Header's stamp in seconds."""
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
 
 
 def pose_from_msg(message: PoseMsg, name: str = "pose") -> Pose:

@@ -43,7 +43,7 @@ from std_srvs.srv import SetBool, Trigger
 from kp_promp.model import KPModel
 from kp_promp.robot import BASE_FRAME, PandaModel
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
-                                 frame_pose_from_msg, pose_to_msg, run_node)
+                                 frame_pose_from_msg, pose_to_msg, run_node, stamp_seconds)
 from kp_promp.skill import ControllerGains, SkillController
 from kp_promp.transforms import Pose, PoseFilter
 
@@ -100,8 +100,11 @@ class ControllerNode(Node):
         self.model: KPModel | None = None
         self.skill: SkillController | None = None
         self._joint_state = None  # (ArmState, steady receive time, header stamp)
-        self._poses: dict[str, tuple[Pose, float]] = {}  # filtered pose, capture stamp (s)
-        self._filters: dict[str, PoseFilter] = {}
+        try:  # per frame the filtered pose and its capture stamp (s)
+            self._filters = {name: PoseFilter(self.get_parameter("pose_filter_time_constant").value)
+                             for name in self.get_parameter("frames").value}
+        except ValueError as error:
+            raise ValueError(f"pose_filter_time_constant: {error}") from None
         self._last_stamp: float | None = None
         self._last_cycle = 0.0  # steady time of the last cycle: the watchdog's reference
         self._last_command = 0.0  # steady time of the last command sent
@@ -145,10 +148,8 @@ class ControllerNode(Node):
         except ValueError as error:
             self._log.warn(f"pose_{name}", f"ignored a pose of {name}: {error}")
             return
-        stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
-        if name not in self._filters:
-            self._filters[name] = PoseFilter(self.get_parameter("pose_filter_time_constant").value)
-        self._poses[name] = (self._filters[name].update(pose, stamp), stamp)
+        stamp = stamp_seconds(message.header)
+        self._filters[name].update(pose, stamp)
         self._stale_reported.discard(name)
         if self.skill is not None:
             try:
@@ -241,9 +242,10 @@ class ControllerNode(Node):
         for name in self.model.frames:
             if name == "base":
                 continue
-            if name not in self._poses:
+            pose_filter = self._filters.get(name)
+            if pose_filter is None or pose_filter.pose is None:
                 raise ValueError(f"no pose of {name} received on /{name}/pose")
-            age = now - self._poses[name][1]
+            age = now - pose_filter.stamp
             # a pose may be a little ahead of the joint state (another topic); far ahead it is
             # from before a reset of the clock
             if not -0.1 <= age <= timeout:
@@ -251,7 +253,7 @@ class ControllerNode(Node):
                                  f"{timeout} s; far negative: from before a reset)")
 
     def _current_poses(self) -> dict[str, Pose]:
-        return {name: pose for name, (pose, _) in self._poses.items()}
+        return {name: f.pose for name, f in self._filters.items() if f.pose is not None}
 
     def _watch(self) -> None:
         """Stop on stale joint states; report stale object poses (kept) once."""
@@ -267,8 +269,10 @@ class ControllerNode(Node):
             return
         timeout = self.get_parameter("object_pose_timeout").value
         now = self._joint_state[0].stamp  # robot time: sim time in simulation, where a waiting sim stands still
-        for name, (_, captured) in self._poses.items():
-            age = now - captured
+        for name, pose_filter in self._filters.items():
+            if pose_filter.pose is None:  # none yet: ~/start refused to run without it
+                continue
+            age = now - pose_filter.stamp
             if name in self.model.frames and age > timeout and name not in self._stale_reported:
                 self._stale_reported.add(name)
                 self.get_logger().warning(f"pose of {name} is {age:.2f} s old (more than {timeout} s): "

@@ -33,12 +33,12 @@ from rcl_interfaces.srv import SetParameters
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from kp_promp.evaluation import acceleration_effort, score_pick_and_place
+from kp_promp.evaluation import acceleration_effort, score_pick_and_place, tracking_error
 from kp_promp.robot import PandaModel
 from kp_promp.ros.bag import read_messages
 from kp_promp.ros.bringup import NodeSpec, Supervisor
 from kp_promp.ros.client import RosClient
-from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, pose_from_msg
+from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, pose_from_msg, stamp_seconds
 
 __all__ = ["RunResult", "analyse_run", "main", "run_demo"]
 
@@ -47,6 +47,8 @@ TEACH_SCENARIOS = tuple(f"demo{k}" for k in range(1, 7))
 RUN_SCENARIOS = ("test1", "handover")
 RUN_TOPICS = ("/joint_states", "/drill/pose", "/sim/drill/true_pose", "/sim/drill/status",
               "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/events", "/clock")
+ANALYSED_TOPICS = ["/joint_states", "/kp_controller/reference", "/sim/drill/status", "/sim/drill/true_pose",
+                   "/kp_controller/events"]  # of RUN_TOPICS, what analyse_run reads
 TEACH_TOPICS = ("/joint_states", "/drill/pose", "/sim/hand_wrench", "/kp_recorder/events",
                 "/kp_recorder/key_positions", "/clock")
 
@@ -160,24 +162,20 @@ class Demo:
         self.supervisor.stop()
 
 
-def _stamp(message) -> float:
-    return message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
-
-
 def analyse_run(scenario: str, bag: Path, robot: PandaModel) -> tuple[RunResult, dict]:
     """Score a run from its bag; returns the result and the series for the plots."""
     joints, references, status, events, heights = [], [], [], [], []
-    for topic, message, _ in read_messages(bag):
+    for topic, message, _ in read_messages(bag, ANALYSED_TOPICS):
         if topic == "/joint_states":
             state = arm_state(message)
             joints.append((state.stamp, robot.forward_kinematics(state.q)[0]))
         elif topic == "/kp_controller/reference":
-            references.append((_stamp(message), [message.pose.position.x, message.pose.position.y,
-                                                 message.pose.position.z]))
+            p = message.pose.position
+            references.append((stamp_seconds(message.header), [p.x, p.y, p.z]))
         elif topic == "/sim/drill/status":
             status.append(json.loads(message.data))
         elif topic == "/sim/drill/true_pose":
-            heights.append((_stamp(message), message.pose.position.z))
+            heights.append((stamp_seconds(message.header), message.pose.position.z))
         elif topic == "/kp_controller/events":
             events.append(json.loads(message.data))
     start = next((e["stamp"] for e in events if e["event"] == "started"), None)
@@ -195,7 +193,7 @@ def analyse_run(scenario: str, bag: Path, robot: PandaModel) -> tuple[RunResult,
     t_ref = np.array([s for s, _ in references])
     ref = np.array([p for _, p in references])
     ee_at_ref = np.stack([np.interp(t_ref, t_run, ee_run[:, i]) for i in range(3)], axis=1)
-    error = float(np.max(np.linalg.norm(ee_at_ref - ref, axis=1)))
+    error, _ = tracking_error(ee_at_ref, ref)
     grasp = next((e["stamp"] for e in events if e["event"] == "gripper" and e["action"] == "close"), None)
     release = next((e["stamp"] for e in events if e["event"] == "gripper" and e["action"] == "open"
                     and grasp is not None and e["stamp"] > grasp), None)
@@ -245,9 +243,9 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path |
     drills, joints = [], []
     for topic, message, _ in read_messages(bag, ["/joint_states", "/sim/drill/true_pose"]):
         if topic == "/joint_states":
-            joints.append((_stamp(message), np.array(message.position)))
+            joints.append((stamp_seconds(message.header), np.array(message.position)))
         else:
-            drills.append((_stamp(message), pose_from_msg(message.pose)))
+            drills.append((stamp_seconds(message.header), pose_from_msg(message.pose)))
     joints, drills = _after_reset(joints), _after_reset(drills)
     drill_times = np.array([t for t, _ in drills])
 

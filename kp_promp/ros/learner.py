@@ -20,7 +20,6 @@ regulariser, and optionally ``model_path`` where the model is also written (atom
 
 from __future__ import annotations
 
-import json
 import re
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from kp_promp.demonstration import load_demonstrations
+from kp_promp.documents import parse_json
 from kp_promp.model import KPModel, Regularization, learn
 from kp_promp.robot import BASE_FRAME
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, declare_parameters,
@@ -133,9 +133,9 @@ class LearnerNode(Node):
 
     def _on_recorder_event(self, message: String) -> None:
         try:
-            event = json.loads(message.data)
+            event = parse_json(message.data, "recorder event")
             finished = event.get("event") == "finish_demo" and event.get("ok") is True
-        except (ValueError, RecursionError, AttributeError):
+        except (ValueError, AttributeError):
             self._log.warn("event", f"ignored a recorder event that is not a JSON object: {message.data[:80]!r}")
             return
         if finished and len(self._demo_files()) >= self.get_parameter("min_demos").value:

@@ -297,8 +297,10 @@ class McapPlayer(Node):
         published = 0
         messages = read_raw(summary.path, list(self._outputs), strict=False, logger=None)
         for play_time, bag_time, message in self._events(messages, start):
-            due = origin + play_time / self._rate if self._rate > 0 else origin
-            if stop.wait(max(0.0, (due - time.monotonic_ns()) / 1e9)):
+            if self._rate > 0:  # wait until the message is due; as fast as possible only checks for a stop
+                if stop.wait(max(0.0, (origin + play_time / self._rate - time.monotonic_ns()) / 1e9)):
+                    break
+            elif stop.is_set():
                 break
             if message is None:
                 self._publish_clock(bag_time)

@@ -60,7 +60,7 @@ from kp_promp.demonstration import Demonstration, KeyPose
 from kp_promp.documents import atomic_write_json, read_json
 from kp_promp.robot import BASE_FRAME, PandaModel
 from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, declare_parameters,
-                                 frame_pose_from_msg, pose_to_msg, run_node)
+                                 frame_pose_from_msg, pose_to_msg, run_node, stamp_seconds)
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 
@@ -127,7 +127,7 @@ class RecorderNode(Node):
 
     def _on_frame(self, name: str, message: PoseStamped) -> None:
         try:
-            stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+            stamp = stamp_seconds(message.header)
             self._frame_poses[name] = (frame_pose_from_msg(message, name), time.monotonic(), stamp)
         except ValueError as error:
             self._log.warn(f"frame_{name}", f"ignored a pose of {name}: {error}")
