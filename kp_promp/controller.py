@@ -97,11 +97,15 @@ class TrajectoryTracker:
         """
         phi, phi_d, phi_dd = self.basis_matrices(t, hold)
         posterior = self.condition(weights, phi, phi_d, y, yd)
-        k_eff, d_eff = self._gains(phi, phi_d, phi_dd, posterior.covariance)
+        k_bounded, d_bounded = self._bounded(*self._gains(phi, phi_d, phi_dd, posterior.covariance))
         mu = weights.mean
-        acceleration = (-_bounded(k_eff, *self.gain_bounds[0]) @ (y - phi @ mu)
-                        - _bounded(d_eff, *self.gain_bounds[1]) @ (yd - phi_d @ mu) + phi_dd @ mu)
-        return TrackingCommand(acceleration, phi @ posterior.mean, phi_d @ posterior.mean, phi @ mu, posterior)
+        prior = phi @ mu
+        acceleration = -k_bounded @ (y - prior) - d_bounded @ (yd - phi_d @ mu) + phi_dd @ mu
+        return TrackingCommand(acceleration, phi @ posterior.mean, phi_d @ posterior.mean, prior, posterior)
+
+    def _bounded(self, k_eff: NDArray, d_eff: NDArray) -> tuple[NDArray, NDArray]:
+        """The gains as the command uses them: symmetric, eigenvalues within ``gain_bounds``."""
+        return _bounded(k_eff, *self.gain_bounds[0]), _bounded(d_eff, *self.gain_bounds[1])
 
     def _gains(self, phi: NDArray, phi_d: NDArray, phi_dd: NDArray, posterior_covariance: NDArray
                ) -> tuple[NDArray, NDArray]:
@@ -133,10 +137,8 @@ class TrajectoryTracker:
         phi, phi_d, phi_dd = self.basis_matrices(t, hold)
         zero = np.zeros(self.basis.n_dof)
         posterior = self.condition(weights, phi, phi_d, zero, zero)
-        k_eff, d_eff = self._gains(phi, phi_d, phi_dd, posterior.covariance)
-        if bounded:
-            return _bounded(k_eff, *self.gain_bounds[0]), _bounded(d_eff, *self.gain_bounds[1])
-        return k_eff, d_eff
+        gains = self._gains(phi, phi_d, phi_dd, posterior.covariance)
+        return self._bounded(*gains) if bounded else gains
 
 
 def _bounded(gain: NDArray, low: float, high: float) -> NDArray:

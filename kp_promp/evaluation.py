@@ -115,7 +115,8 @@ def score_pick_and_place(t: ArrayLike, held: Sequence[bool], box: Sequence[str |
     if not transport.any():
         return PickPlaceScore(False, False, "no sample during the transport")
     grasp = bool(np.all(held[transport]) and z[transport].max() >= z[t <= grasp_time].min() + lift)
-    landed = [b for time, b in zip(t, box) if time >= max(release_time, t[-1] - 0.5 * settle)]
+    landing = max(release_time, t[-1] - 0.5 * settle)
+    landed = [b for time, b in zip(t, box) if time >= landing]
     place = bool(landed) and t[-1] > release_time and all(b is not None for b in landed)
     reason = "" if grasp and place else ("dropped or not lifted" if not grasp else "not in a box")
     return PickPlaceScore(grasp, place, reason)

@@ -104,11 +104,6 @@ class KPModel(FramedMixture):
     def n_key_positions(self) -> int:
         return self.timing.durations.size + 1
 
-    @property
-    def n_weights(self) -> int:
-        """Length of the stacked weight vector, (N+2) 3."""
-        return (self.n_key_positions + 2) * N_DOF
-
     @cached_property
     def basis(self) -> OptimalBasis:
         """The common optimal basis ``Phi(t)`` (3-D)."""

@@ -168,11 +168,14 @@ def segment(demo: TrajectoryDemonstration, idle_speed: float = IDLE_SPEED) -> Se
     return Segmentation(int(moving[0]), close, int(before_release[-1]))
 
 
-def _phase(time: NDArray, knots: NDArray) -> NDArray:
-    """Phase in [0, 1] of times (T,) for knot times (S+1,): segment s maps linearly to [s/S, (s+1)/S]."""
-    n_segments = knots.size - 1
+def _phase(time: NDArray, knots: NDArray, durations: NDArray) -> tuple[NDArray, NDArray]:
+    """Phase ``z`` in [0, 1] and ``dz/dt`` of times (T,), for knot times (S+1,) and durations (S,).
+
+    Segment s maps linearly to [s/S, (s+1)/S].
+    """
+    n_segments = durations.size
     s = np.clip(np.searchsorted(knots, time, side="right") - 1, 0, n_segments - 1)
-    return (s + (time - knots[s]) / (knots[s + 1] - knots[s])) / n_segments
+    return (s + (time - knots[s]) / durations[s]) / n_segments, 1.0 / (n_segments * durations[s])
 
 
 def trajectory_weights(phase: ArrayLike, positions: ArrayLike, n_basis: int = N_RBF) -> NDArray:
@@ -239,10 +242,7 @@ class RBFBasis:
 
     def phase(self, t: ArrayLike) -> tuple[NDArray, NDArray]:
         """Phase ``z`` and ``dz/dt`` of times (T,), clipped to [0, T]."""
-        times = np.clip(np.asarray(t, dtype=float), 0.0, self.duration)
-        s = np.clip(np.searchsorted(self.knots, times, side="right") - 1, 0, self.durations.size - 1)
-        n_segments = self.durations.size
-        return (s + (times - self.knots[s]) / self.durations[s]) / n_segments, 1.0 / (n_segments * self.durations[s])
+        return _phase(np.clip(np.asarray(t, dtype=float), 0.0, self.duration), self.knots, self.durations)
 
     def phase_rows(self, z: ArrayLike) -> NDArray:
         """``psi``, ``dpsi/dz`` and ``d^2psi/dz^2`` at phases (T,), shape (3, T, n_basis)."""
@@ -359,8 +359,9 @@ def learn_ft(demonstrations: Sequence[TrajectoryDemonstration], *, frames: Seque
     chosen = choose_frames(demonstrations, frames)
     cuts = [segment(d, idle_speed) for d in demonstrations]
     knots = np.array([d.time[list(c.indices)] for d, c in zip(demonstrations, cuts)])  # (K, 3)
-    base = np.array([trajectory_weights(_phase(d.time[c.start:c.end + 1], k), d.positions[c.start:c.end + 1],
-                                        n_basis) for d, c, k in zip(demonstrations, cuts, knots)])
+    base = np.array([trajectory_weights(_phase(d.time[c.start:c.end + 1], k, np.diff(k))[0],
+                                        d.positions[c.start:c.end + 1], n_basis)
+                     for d, c, k in zip(demonstrations, cuts, knots)])
     frame_weights = {name: base if name == BASE else np.array(
         [to_frame(w, d.frames[name], n_basis, n_basis) for w, d in zip(base, demonstrations)]) for name in chosen}
     prior = np.full(n_basis * N_DOF, regularization.position_std)

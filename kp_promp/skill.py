@@ -27,6 +27,7 @@ the start velocity of ``w``), and that observation is kept when the frames move.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Mapping, Protocol, Sequence
 
@@ -188,6 +189,7 @@ class SkillController:
         self._orientation_error = gains.orientation_error_std**2 * eye
         self._task_weights = (1.0 / gains.position_task_std**2, 1.0 / gains.orientation_task_std**2,
                               1.0 / gains.posture_task_std**2)
+        self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
         self.phase = 0.0
         self._dwell = 0.0
         self._next_action = 0
@@ -289,9 +291,8 @@ class SkillController:
                                            self._orientation_error, self.gains.max_angular_velocity)
         angular = -self.gains.orientation_damping * (omega - omega_d)
         ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
-        empty = gripper_width is not None and np.isfinite(gripper_width) and gripper_width < EMPTY_GRIPPER_WIDTH
-        payload = np.zeros(q.size) if empty else self._payload_torque(jacobian)
-        torque = self.robot.inverse_dynamics(q, dq, ddq) + payload + self._friction(dq + ddq * dt)
+        torque = (self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian, gripper_width)
+                  + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, tracking.reference,
                           tracking.prior_reference, target.mean, self.done)
@@ -321,11 +322,15 @@ class SkillController:
 
     def _friction(self, velocity: NDArray) -> NDArray:
         """Coulomb friction feedforward (7,) for the commanded joint velocity."""
-        return self.gains.friction_compensation * JOINT_FRICTION * np.tanh(velocity / self.gains.friction_velocity)
+        return self._friction_amplitude * np.tanh(velocity / self.gains.friction_velocity)
 
-    def _payload_torque(self, jacobian: NDArray) -> NDArray:
-        """Joint torques that carry the held payload's weight at the TCP (0 when empty)."""
-        if not self._holding_payload or self.gains.payload_mass <= 0.0:
+    def _payload_torque(self, jacobian: NDArray, gripper_width: float | None = None) -> NDArray:
+        """Joint torques that carry the held payload's weight at the TCP (0 when nothing is held).
+
+        Nothing is held before a grasp, after a release, or when the fingers closed on nothing.
+        """
+        empty = gripper_width is not None and math.isfinite(gripper_width) and gripper_width < EMPTY_GRIPPER_WIDTH
+        if empty or not self._holding_payload or self.gains.payload_mass <= 0.0:
             return np.zeros(jacobian.shape[1])
         return self.gains.payload_mass * GRAVITY * jacobian[2]
 

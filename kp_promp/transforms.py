@@ -81,12 +81,6 @@ class Pose:
         """Rotation matrix (3, 3), computed once per pose."""
         return quat.to_matrix(self.orientation)
 
-    def matrix(self) -> NDArray:
-        """Homogeneous transform (4, 4)."""
-        matrix = np.eye(4)
-        matrix[:3, :3], matrix[:3, 3] = self.rotation, self.position
-        return matrix
-
     def yaw(self) -> float:
         """Heading of the frame's x axis in the horizontal plane (rad)."""
         return float(np.arctan2(self.rotation[1, 0], self.rotation[0, 0]))
