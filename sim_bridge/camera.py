@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from kp_promp.transforms import Pose
+from sim_bridge.geometry import perturbed
 
 __all__ = ["CAMERA_IN_HAND", "CameraConfig", "CameraStats", "DrillCamera", "DrillMeasurement"]
 
@@ -141,9 +141,7 @@ class DrillCamera:
         if config.fov_check and not self.in_view(drill_com, hand_position, hand_rotation):
             self.stats.out_of_view += 1
             return
-        noise_rotation = Rotation.from_rotvec(self._rng.normal(0.0, config.orientation_noise, 3))
-        pose = Pose(drill.position + self._rng.normal(0.0, config.position_noise, 3),
-                    (noise_rotation * Rotation.from_quat(drill.orientation)).as_quat())
+        pose = perturbed(drill, self._rng, config.position_noise, config.orientation_noise)
         self._pending.append((t + config.latency, DrillMeasurement(t, pose)))
 
     def in_view(self, point: NDArray, hand_position: NDArray, hand_rotation: NDArray) -> bool:

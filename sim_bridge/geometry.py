@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
-__all__ = ["MIN_JERK_PEAK", "min_jerk", "mj_quat", "ros_quat"]
+from kp_promp.transforms import Pose
+
+__all__ = ["MIN_JERK_PEAK", "min_jerk", "mj_quat", "perturbed", "ros_quat"]
 
 #: Peak over mean speed of a minimum-jerk rest-to-rest motion.
 MIN_JERK_PEAK = 1.875
@@ -26,6 +29,13 @@ def ros_quat(quaternion_wxyz: ArrayLike) -> NDArray:
     """MuJoCo ``(w, x, y, z)`` to ROS ``(x, y, z, w)``."""
     q = np.asarray(quaternion_wxyz, dtype=float)
     return np.array([q[1], q[2], q[3], q[0]])
+
+
+def perturbed(pose: Pose, rng: np.random.Generator, position_std: float, orientation_std: float) -> Pose:
+    """``pose`` with Gaussian noise: a rotation vector (rad) drawn first, then a position offset (m)."""
+    rotation = Rotation.from_rotvec(rng.normal(0.0, orientation_std, 3))
+    return Pose(pose.position + rng.normal(0.0, position_std, 3),
+                (rotation * Rotation.from_quat(pose.orientation)).as_quat())
 
 
 def min_jerk(s: float) -> float:

@@ -81,8 +81,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from sim_bridge.camera import CameraConfig
-from sim_bridge.scenarios import SCENARIO_NAMES
-from sim_bridge.sim import WRENCH_FRAMES, PandaScene, SimState
+from sim_bridge.scenarios import SCENARIO_NAMES, make_scenario
+from sim_bridge.sim import PandaScene, SimState
 
 __all__ = ["PARAMETERS", "SimBridgeNode", "main"]
 
@@ -210,9 +210,11 @@ class SimBridgeNode(Node):
 
     def _check_parameters(self, parameters) -> SetParametersResult:
         for parameter in parameters:
-            if parameter.name == "scenario" and parameter.value not in SCENARIO_NAMES:
-                return SetParametersResult(successful=False, reason=f"scenario: unknown {parameter.value!r}; "
-                                                                    f"expected one of {', '.join(SCENARIO_NAMES)}")
+            if parameter.name == "scenario":
+                try:
+                    make_scenario(parameter.value)  # the check the next reset makes
+                except ValueError as error:
+                    return SetParametersResult(successful=False, reason=str(error))
             if parameter.name == "seed" and not (isinstance(parameter.value, int) and parameter.value >= 0):
                 return SetParametersResult(successful=False, reason="seed: expected a non-negative integer")
             if parameter.name not in ("scenario", "seed"):
@@ -245,15 +247,14 @@ class SimBridgeNode(Node):
                 self._step_and_publish(torque)
 
     def _on_wrench(self, message: WrenchStamped) -> None:
-        frame = message.header.frame_id or BASE_FRAME
-        force = np.array([message.wrench.force.x, message.wrench.force.y, message.wrench.force.z])
-        torque = np.array([message.wrench.torque.x, message.wrench.torque.y, message.wrench.torque.z])
-        if frame not in WRENCH_FRAMES or not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
-            self.get_logger().warn(f"rejected hand wrench (frame {frame!r}, expected one of {WRENCH_FRAMES}, "
-                                   "finite values)", throttle_duration_sec=_THROTTLE)
-            return
+        force, torque = message.wrench.force, message.wrench.torque
         with self._lock:
-            self.scene.set_hand_wrench(force, torque, frame)
+            try:  # the scene checks the frame and the values before it changes anything
+                self.scene.set_hand_wrench([force.x, force.y, force.z], [torque.x, torque.y, torque.z],
+                                           message.header.frame_id or BASE_FRAME)
+            except ValueError as error:
+                self.get_logger().warn(f"rejected hand wrench: {error}", throttle_duration_sec=_THROTTLE)
+                return
             self._inputs.wrench_expiry = self.scene.time + self._timing["hand_wrench_hold"]
             self._inputs.wrench_active = True
             self._inputs.last_wrench_wall = time.monotonic()

@@ -47,7 +47,7 @@ from kp_promp.validation import finite_array
 from kp_promp.transforms import Pose
 from sim_bridge.geometry import min_jerk
 
-__all__ = ["ABOVE_BOX_POSES", "BOXES", "BoxSpec", "DEMO_SCENARIOS", "DRILL_COM", "DRILL_HEIGHT", "DRILL_MASS",
+__all__ = ["ABOVE_BOX_POSES", "BOXES", "BoxSpec", "DEMO_SCENARIOS", "DRILL_HEIGHT", "DRILL_MASS",
            "DRILL_PARTS", "DrillPart", "GRASP_IN_DRILL", "HANDOVER_PUSH", "PICK_AREA", "PREGRASP_HEIGHT",
            "PREGRASP_IN_DRILL", "PUSHER_HALF_SIZE", "PUSHER_PARK", "PushPath", "RELEASE_POSES", "SCENARIO_NAMES",
            "START_CONFIGURATIONS", "Scenario", "TABLE_TOP", "TEST_SCENARIOS", "TOP_DOWN", "box_frame_point",
@@ -75,8 +75,6 @@ DRILL_PARTS: tuple[DrillPart, ...] = (
     DrillPart("drill_chuck", (0.015, 0.012, 0.012), (0.145, 0.0, 0.170), 0.03),
 )
 DRILL_MASS = sum(part.mass for part in DRILL_PARTS)
-#: Centre of mass (3,) in the drill frame.
-DRILL_COM = sum(part.mass * np.array(part.center) for part in DRILL_PARTS) / DRILL_MASS
 DRILL_HEIGHT = max(part.center[2] + part.half_size[2] for part in DRILL_PARTS)
 
 PREGRASP_HEIGHT = 0.12

@@ -27,7 +27,7 @@ from kp_promp.validation import finite_array
 from sim_bridge.camera import CameraConfig, DrillCamera, DrillMeasurement
 from sim_bridge.geometry import mj_quat, ros_quat
 from sim_bridge.model import FINGER_OPEN_WIDTH, JOINT_DAMPING, build_model
-from sim_bridge.scenarios import (BOXES, DRILL_HEIGHT, PUSHER_PARK, TABLE_TOP, PushPath, Scenario, box_frame_point,
+from sim_bridge.scenarios import (BOXES, DRILL_HEIGHT, PUSHER_PARK, TABLE_TOP, Scenario, box_frame_point,
                                   make_scenario)
 
 __all__ = ["DrillStatus", "PandaScene", "SimState"]
@@ -259,12 +259,6 @@ class PandaScene:
         self.data.xfrc_applied[self._hand_body, :3] = self._hand_force
         self.data.xfrc_applied[self._hand_body, 3:] = self._hand_torque + moment
 
-    def set_push(self, path: PushPath | None) -> None:
-        """Follow ``path`` with the pusher (times in sim time), or park it with ``None``."""
-        self._push = path
-        if path is None:
-            self.data.mocap_pos[self._pusher_mocap] = PUSHER_PARK
-
     def brake(self, engaged: bool) -> None:
         """Engage the brakes (commands ignored, strong joint damping) or release them."""
         self.braked = bool(engaged)
@@ -313,12 +307,6 @@ class PandaScene:
     def tcp_pose(self) -> Pose:
         """True pose of ``panda_hand_tcp``."""
         return Pose(self.data.xpos[self._tcp_body].copy(), ros_quat(self.data.xquat[self._tcp_body]))
-
-    def tcp_velocity(self) -> NDArray:
-        """Linear (3,) then angular (3,) velocity of the TCP in the base's axes."""
-        velocity = np.zeros(6)
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self._tcp_body, velocity, 0)
-        return np.concatenate([velocity[3:], velocity[:3]])
 
     def drill_pose(self) -> Pose:
         """True pose of the drill frame."""

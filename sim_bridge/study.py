@@ -60,6 +60,7 @@ from typing import Sequence
 import numpy as np
 
 from kp_promp.demonstration import Demonstration
+from kp_promp.documents import read_json
 from kp_promp.evaluation import acceleration_effort, score_pick_and_place
 from kp_promp.model import Regularization, learn
 from kp_promp.promp_baseline import TrajectoryDemonstration, learn_ft, segment
@@ -460,9 +461,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sim_bridge.study_report import write_report
     if args.from_results is not None:
         try:
-            results = json.loads(args.from_results.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as error:
-            print(f"kp-promp study: error: {args.from_results}: {error}", file=sys.stderr)
+            results = read_json(args.from_results)
+        except ValueError as error:  # names the file
+            print(f"kp-promp study: error: {error}", file=sys.stderr)
             return 2
     else:
         config = StudyConfig.quick(args.seed, args.workers) if args.quick else StudyConfig(seed=args.seed,

@@ -15,13 +15,13 @@ From the raw results of :func:`sim_bridge.study.run_study`:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 from scipy import stats
 
+from kp_promp.documents import atomic_write_json
 from kp_promp.plotting import _pyplot, save_figure
 
 __all__ = ["PAPER", "summarize", "write_report"]
@@ -526,8 +526,7 @@ def write_report(results: dict, out: Path) -> list[Path]:
     seed = results["config"]["seed"]
     paths = [out / "report.md", out / "success_score.png", out / "effort.png", out / "results.json"]
     raw = {k: v for k, v in results.items() if k != "summary"}
-    paths[3].write_text(json.dumps({**raw, "summary": summary}, indent=1, allow_nan=False) + "\n",
-                        encoding="utf-8")  # first: the raw data survive a failing figure
+    atomic_write_json(paths[3], {**raw, "summary": summary})  # first: the raw data survive a failing figure
     plot_success(summary, paths[1], seed)
     plot_effort(results, summary, paths[2], seed)
     paths[0].write_text(render_markdown(results, summary) + "\n", encoding="utf-8")

@@ -37,10 +37,10 @@ from scipy.spatial.transform import Rotation
 from kp_promp.demonstration import Demonstration, KeyPose
 from kp_promp.robot import PandaModel
 from kp_promp.transforms import Pose, interpolate
-from sim_bridge.geometry import MIN_JERK_PEAK, min_jerk
+from sim_bridge.geometry import MIN_JERK_PEAK, min_jerk, perturbed
 from sim_bridge.scenarios import ABOVE_BOX_POSES, GRASP_IN_DRILL, PREGRASP_IN_DRILL, RELEASE_POSES, Scenario
 
-__all__ = ["EVENTS", "HandCommand", "HandTeacher", "KeyRecord", "TeachingResult", "TeachingStyle", "Waypoint", "main",
+__all__ = ["EVENTS", "HandCommand", "HandTeacher", "TeachingResult", "TeachingStyle", "Waypoint", "main",
            "teach_in_scene", "teaching_plan"]
 
 #: Events a teacher emits, in the order a driver must handle them.
@@ -136,10 +136,6 @@ class Waypoint:
     pose: Pose
     key: bool = True
     action: str | None = None
-
-    @property
-    def gripper_after(self) -> str | None:
-        return {"grasp": "closed", "release": "open"}.get(self.action or "")
 
 
 def teaching_plan(scenario: Scenario, lift: float = 0.10) -> list[Waypoint]:
@@ -239,10 +235,7 @@ class HandTeacher:
 
     def _placed(self, waypoint: Waypoint) -> Pose:
         """Where the person actually puts a key position: the plan's pose with placement error."""
-        style = self.style
-        rotation = Rotation.from_rotvec(self._rng.normal(0.0, style.orientation_noise, 3))
-        return Pose(waypoint.pose.position + self._rng.normal(0.0, style.placement_noise, 3),
-                    (rotation * Rotation.from_quat(waypoint.pose.orientation)).as_quat())
+        return perturbed(waypoint.pose, self._rng, self.style.placement_noise, self.style.orientation_noise)
 
     def _strokes(self, start: Pose, end: Pose) -> list[_Activity]:
         """Strokes from ``start`` to ``end``: maybe a hesitation half-way, maybe an overshoot."""
@@ -340,16 +333,6 @@ def _limit(vector: NDArray, norm: float) -> NDArray:
 
 
 # ---------------------------------------------------------------------- without ROS
-@dataclass(frozen=True, eq=False)
-class KeyRecord:
-    """A key position as the recorder stores it: ``stamp`` s since start_demo, TCP pose, gripper."""
-
-    stamp: float
-    pose: Pose
-    gripper: str
-    joint_positions: NDArray
-
-
 @dataclass(eq=False)
 class TeachingResult:
     """One demonstration taught through the physics.
@@ -357,7 +340,8 @@ class TeachingResult:
     Attributes
     ----------
     scenario : Scenario
-    key_positions : list of KeyRecord
+    key_positions : list of KeyPose
+        As the recorder stores them: TCP pose, gripper, ``stamp`` s since start_demo.
     time : ndarray (T,)
         Sample times (s since start_demo) of the trajectory.
     joint_positions : ndarray (T, 9)
@@ -365,24 +349,23 @@ class TeachingResult:
     tcp_orientations : ndarray (T, 4)
         Quaternions x, y, z, w.
     gripper_width : ndarray (T,)
-    drill_start, drill_end : Pose
-        True drill pose at start_demo and at finish_demo.
+    drill_start : Pose
+        True drill pose at start_demo.
     """
 
     scenario: Scenario
-    key_positions: list[KeyRecord] = field(default_factory=list)
+    key_positions: list[KeyPose] = field(default_factory=list)
     time: NDArray = field(default_factory=lambda: np.zeros(0))
     joint_positions: NDArray = field(default_factory=lambda: np.zeros((0, 9)))
     tcp_positions: NDArray = field(default_factory=lambda: np.zeros((0, 3)))
     tcp_orientations: NDArray = field(default_factory=lambda: np.zeros((0, 4)))
     gripper_width: NDArray = field(default_factory=lambda: np.zeros(0))
     drill_start: Pose | None = None
-    drill_end: Pose | None = None
 
     def demonstration(self, source: str = "<teacher>") -> Demonstration:
         """The key positions as the recorder stores them, with the drill's pose at start_demo."""
-        keys = tuple(KeyPose(k.pose, k.gripper, k.stamp) for k in self.key_positions)
-        return Demonstration(keys, {"drill": self.drill_start}, np.zeros(0), self.joint_positions[0, :7].copy(), source)
+        return Demonstration(tuple(self.key_positions), {"drill": self.drill_start}, np.zeros(0),
+                             self.joint_positions[0, :7].copy(), source)
 
     def document(self) -> dict:
         """The demonstration document of ``msg_schemas/demonstration.schema.json``."""
@@ -402,11 +385,10 @@ def teach_in_scene(scene, teacher: HandTeacher, update_period: float = 0.005, sa
     sample_every = max(1, int(round(sample_period / scene.control_period)))
     samples: list[tuple] = []
     start = scene.time
-    step = 0
+    step, state = 0, scene.state()
     while not teacher.done:
         if scene.time - start > timeout:
             raise TimeoutError(f"teacher not done after {timeout} s of sim time")
-        state = scene.state()
         if step % every == 0:
             command = teacher.update(state.time, state.position, state.velocity)
             scene.set_hand_wrench(command.force, command.torque)
@@ -415,7 +397,7 @@ def teach_in_scene(scene, teacher: HandTeacher, update_period: float = 0.005, sa
         if result.drill_start is not None and step % sample_every == 0:
             tcp = scene.tcp_pose()
             samples.append((state.time - start, state.position, tcp.position, tcp.orientation, scene.gripper_width))
-        scene.step()
+        state = scene.step()  # the hand's wrench and the gripper's set point leave the state as it is
         step += 1
     scene.set_hand_wrench(np.zeros(3))
     if samples:
@@ -432,10 +414,8 @@ def _handle_event(scene, event: str, result: TeachingResult, start: float) -> No
         scene.gripper(event == "grasp")
     elif event == "insert_here":
         state = scene.state()
-        result.key_positions.append(KeyRecord(state.time - start, scene.tcp_pose(),
-                                              "closed" if scene.grasping else "open", state.position[:7].copy()))
-    elif event == "finish_demo":
-        result.drill_end = scene.drill_pose()
+        result.key_positions.append(KeyPose(scene.tcp_pose(), "closed" if scene.grasping else "open",
+                                            state.time - start))
 
 
 # ---------------------------------------------------------------------- the ROS node
