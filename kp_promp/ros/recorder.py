@@ -278,13 +278,11 @@ class RecorderNode(Node):
 
     def _journal(self) -> None:
         """Journal the demonstration in progress (a partial document plus its number)."""
-        demo = self._demo
-        document = {"number": demo["number"], "start": self._demo_start,
-                    "key_positions": [{**k.pose.to_dict(), "gripper": k.gripper, "stamp": k.stamp}
-                                      for k in demo["keys"]],
-                    "frames": {n: p.to_dict() for n, p in demo["frames"].items()},
-                    "start_joint_positions": None if demo["start_joint_positions"] is None
-                    else demo["start_joint_positions"].tolist()}
+        # the finished file's own serialisation: a journal of a written demonstration matches it exactly
+        partial = self._as_demonstration(self._demo).to_document()
+        document = {"number": self._demo["number"], "start": self._demo_start,
+                    "key_positions": partial["key_positions"], "frames": partial["frames"],
+                    "start_joint_positions": partial.get("start_joint_positions")}
         atomic_write_json(self.demo_dir / JOURNAL, document)
 
     def _restore_journal(self) -> None:
