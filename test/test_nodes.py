@@ -349,6 +349,7 @@ def test_controller_refuses_garbage_and_keeps_running(ros, launch):
 
 def test_controller_stops_when_the_stamps_leap_and_refuses_bad_parameters(ros, launch):
     bad = launch("kp_controller", "--ros-args", "-p", "reference_divider:=0")
+    bad_filter = launch("kp_controller", "--ros-args", "-p", "pose_filter_time_constant:=-1.0")
     controller, model_pub, commands, publisher = controller_under_test(ros, launch)
     model_pub.publish(String(data=learn(demo_set(3, 6), 0.15, 2.0).to_json()))
     assert ros.spin_until(lambda: "model received" in controller.output(), 10)
@@ -361,6 +362,7 @@ def test_controller_stops_when_the_stamps_leap_and_refuses_bad_parameters(ros, l
     ros.spin_for(0.3)
     assert len(commands) == count and controller.alive()
     assert bad.stop() == 2 and "reference_divider must be positive" in bad.output()
+    assert bad_filter.stop() == 2 and "pose_filter_time_constant: time_constant: must be >= 0 s" in bad_filter.output()
     # joint velocities no Panda reaches: no command is sent, the run ends
     events = []
     subscription = ros.node.create_subscription(String, "/kp_controller/events",

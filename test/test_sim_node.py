@@ -171,7 +171,7 @@ def test_watchdog_brakes_when_commands_stop(ros, launch):
 
 
 def test_hand_wrench_moves_the_arm_and_lockstep_time_follows_the_hand(ros, launch):
-    launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep")
+    sim = launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep")
     states = JointStates(ros)
     pub = publisher(ros, WrenchStamped, "/sim/hand_wrench")
     states.wait()
@@ -189,6 +189,11 @@ def test_hand_wrench_moves_the_arm_and_lockstep_time_follows_the_hand(ros, launc
     ros.spin_for(0.5)  # the hand lets go: time stops again
     stopped = states.time
     ros.spin_for(0.5)
+    assert states.time == stopped
+    wrench.header.frame_id = "world"  # no such frame here: refused with the reason, time stands still
+    pub.publish(wrench)
+    assert ros.spin_until(lambda: "rejected hand wrench: frame: expected one of" in sim.output(), 5.0)
+    ros.spin_for(0.3)
     assert states.time == stopped
 
 
