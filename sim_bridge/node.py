@@ -90,11 +90,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
-from rclpy.exceptions import NameValidationException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -105,7 +103,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
-from kp_promp.ros.common import ThrottledLog
+from kp_promp.ros.common import ThrottledLog, run_node
 from kp_promp.ros.parameters import Spec, declare_parameters
 from sim_bridge.camera import CameraConfig
 from sim_bridge.scenarios import SCENARIO_NAMES
@@ -581,29 +579,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     argv = list(sys.argv if argv is None else argv)
     viewer = "--viewer" in argv
-    argv = [arg for arg in argv if arg != "--viewer"]
-    rclpy.init(args=argv)
-    node = None
-    try:
-        try:
-            node = SimBridgeNode(viewer=viewer)
-        except (ValueError, ParameterException) as error:  # construction only: callbacks never raise
-            rclpy.logging.get_logger("sim_bridge").fatal(f"configuration error: {error}")
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RuntimeError:  # rclpy's RCLError when a signal shuts the context down during a callback
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(lambda: SimBridgeNode(viewer=viewer), "sim_bridge", [arg for arg in argv if arg != "--viewer"])
 
 
 if __name__ == "__main__":

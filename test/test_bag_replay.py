@@ -8,6 +8,7 @@ controller's run of the handover in the lockstep sim. ``tools/make_bags.py`` reg
 """
 
 import json
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -112,10 +113,12 @@ def test_replayed_teaching_session_reproduces_the_demonstrations(ros, launch, tm
     drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
     assert ros.spin_until(lambda: joints.get_subscription_count() > 0 and drill.get_subscription_count() > 0, 20)
     recent = {"/joint_states": {}, "/drill/pose": {}}
+    last_state = None
     for topic, message, _ in read_messages(BAGS / "teaching.mcap", ["/joint_states", "/drill/pose",
                                                                     "/kp_recorder/events"]):
         if topic != "/kp_recorder/events":
             (joints if topic == "/joint_states" else drill).publish(message)
+            last_state = message if topic == "/joint_states" else last_state
             # keyed as the recorder computes a stamp; the sim restarts its clock for every
             # demonstration, so only the latest message of a stamp counts
             recent[topic][message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec] = message
@@ -131,6 +134,12 @@ def test_replayed_teaching_session_reproduces_the_demonstrations(ros, launch, tm
                     publisher.publish(used_message)
                 ros.spin_for(0.01)
         response = ros.call(Trigger, f"/kp_recorder/{event['event']}")
+        deadline = time.monotonic() + 20.0
+        while (event["event"] == "start_demo" and "no joint state received yet" in response.message
+               and time.monotonic() < deadline):  # the published states are not in yet: send the latest again
+            joints.publish(last_state)
+            ros.spin_for(0.05)
+            response = ros.call(Trigger, "/kp_recorder/start_demo")
         assert response.success, f"{event['event']}: {response.message}"
     replayed = sorted(demo_dir.glob("demo_*.json"))
     committed = committed_demonstrations()

@@ -17,9 +17,12 @@ import signal
 
 import numpy as np
 import pytest
+import rclpy
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.context import Context
 from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -30,7 +33,7 @@ from synthetic import demo_set
 from kp_promp.model import learn
 from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, TORQUE_LIMITS, TORQUE_RATE_LIMIT
 from kp_promp.ros.common import LATCHED, RELIABLE
-from kp_promp.ros.controller import GAIN_PARAMETERS, PARAMETER_SPECS, RUN_TIME_PARAMETERS
+from kp_promp.ros.controller import GAIN_PARAMETERS, PARAMETER_SPECS, RUN_TIME_PARAMETERS, ControllerNode
 from kp_promp.ros.description import DESCRIPTION_SPECS
 
 DRILL = ([0.5, -0.3, 0.0], [0.0, 0.0, 0.19866933, 0.98006658])
@@ -409,18 +412,36 @@ def _start_up_cases():
     return cases
 
 
-def test_every_bad_start_up_value_exits_with_code_2_naming_the_parameter(ros, launch):
+def refusal(name: str, value: str) -> str:
+    """Why the node refuses to start with ``-p name:=value`` on its command line, in a context of its own."""
+    context = Context()
+    rclpy.init(args=["kp_controller", "--ros-args", "-p", f"{name}:={value}"], context=context)
+    try:
+        with pytest.raises((ValueError, ParameterException)) as refused:
+            ControllerNode(context=context)
+        return str(refused.value)
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_every_bad_start_up_value_is_refused_naming_the_parameter():
+    """The node's own construction, parsing the command line as the process does (run_node: exit code 2)."""
     cases = _start_up_cases()
     assert {name for name, _, _ in cases} == set(PARAMETER_SPECS)
-    for batch in range(0, len(cases), 8):  # a few processes at a time on a shared machine
-        started = [(case, launch("kp_controller", "--ros-args", "-p", f"{case[0]}:={case[1]}"))
-                   for case in cases[batch:batch + 8]]
-        assert ros.spin_until(lambda: not any(p.alive() for _, p in started), 60)
-        for (name, value, phrase), process in started:
-            output = process.output()
-            assert process.stop() == 2, (name, value, output)
-            assert f"parameter {name}" in output and phrase in output, (name, value, output)
-            assert "configuration error" in output and "Traceback" not in output, output
+    for name, value, phrase in cases:
+        reason = refusal(name, value)
+        assert f"parameter {name}" in reason and phrase in reason, (name, value, reason)
+
+
+@pytest.mark.parametrize("name, value, phrase", [("damping", "-2.0", "must be >="), ("frames", "5", "expected"),
+                                                 ("ee_frame", "tool0", "no frame 'tool0'")])
+def test_a_bad_start_up_value_exits_with_code_2_and_one_line(ros, launch, name, value, phrase):
+    process = launch("kp_controller", "--ros-args", "-p", f"{name}:={value}")
+    assert ros.spin_until(lambda: not process.alive(), 60)
+    output = process.output()
+    assert process.stop() == 2, output
+    assert f"parameter {name}" in output and phrase in output and "configuration error" in output, output
+    assert "Traceback" not in output and len(output.strip().splitlines()) == 1, output
 
 
 def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, launch, long_model):

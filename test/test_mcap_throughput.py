@@ -2,11 +2,14 @@
 
 Joint states (9 joints) and effort commands (7) at up to 1 kHz, plus a drill pose every 33rd
 state (30 Hz at 1 kHz), 15,000 of each (about 30 chunks of zstd turnover), published over DDS by
-the test process with ROS default QoS (reliable, keep last 10) as the nodes do, recorded by
-mcap_recorder in another process with its defaults. The publisher waits at least a millisecond
-between states, so a loaded machine (another test worker) slows the stream instead of turning it
-into bursts, and nothing here depends on the machine's speed. How fast the recorder is, over a
-minute at exactly 1 kHz, is measured by ``benchmarks/bench_recorder.py``.
+the test process, reliable, and recorded by mcap_recorder in another process with its defaults.
+The publisher waits at least a millisecond between states, so a loaded machine (another test
+worker) slows the stream instead of turning it into bursts. Its writers keep all samples until the
+recorder has them: with the nodes' keep last 10, a recorder process starved of the CPU for 10 ms by
+another test worker loses samples in transport (the writer overwrote them before the repair; the
+recorder counts and warns them), which says nothing about the recorder. So nothing here depends on
+the machine's speed or load. How fast the recorder is against keep-last-10 writers, over a minute
+at exactly 1 kHz, is measured by ``benchmarks/bench_recorder.py``.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import time
 import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.duration import Duration
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -33,7 +37,8 @@ def test_no_message_lost_at_up_to_1khz_states_and_commands_plus_poses(ros, launc
     path = tmp_path / "run.mcap"
     topics = {"/joint_states": JointState, "/effort_controller/commands": Float64MultiArray,
               "/drill/pose": PoseStamped}
-    publishers = {topic: ros.node.create_publisher(msg_type, topic, 10) for topic, msg_type in topics.items()}
+    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+    publishers = {topic: ros.node.create_publisher(msg_type, topic, keep_all) for topic, msg_type in topics.items()}
     recorder = launch("mcap_recorder", "-o", str(path), *topics)
     assert ros.spin_until(lambda: all(p.get_subscription_count() for p in publishers.values()), 20.0)
 

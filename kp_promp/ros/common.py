@@ -22,6 +22,7 @@ import rclpy
 from geometry_msgs.msg import Pose as PoseMsg
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -32,13 +33,18 @@ from kp_promp.robot import BASE_FRAME, PANDA_NAMES, FrankaNames
 from kp_promp.transforms import Pose
 from kp_promp.validation import plausible_position
 
-__all__ = ["LATCHED", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state",
+__all__ = ["EVENT_LOG", "LATCHED", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state",
            "declare_parameters", "stamp_seconds", "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
 
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+#: Events, kept as rcl keeps ``/rosout``: a subscriber that matches late (a bag started just before a
+#: session: the publisher's side of a match can take a discovery round of seconds) still receives the
+#: last 100 events of the past 10 s; volatile subscribers get no history.
+EVENT_LOG = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL, lifespan=Duration(seconds=10))
 SENSOR = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                     durability=DurabilityPolicy.VOLATILE)
 
@@ -151,6 +157,9 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:  # rclpy's RCLError when a signal shuts the context down during a callback
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)

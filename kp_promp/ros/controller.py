@@ -79,6 +79,7 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.context import Context
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
@@ -90,8 +91,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
-from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg, pose_to_msg,
-                                 run_node, stamp_seconds)
+from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
+                                 pose_to_msg, run_node, stamp_seconds)
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
@@ -187,8 +188,9 @@ class _Stop:
 class ControllerNode(Node):
     """See the module docstring."""
 
-    def __init__(self):
-        super().__init__("kp_controller")
+    def __init__(self, context: Context | None = None):
+        """``context``: rclpy's context of the node (None: the global one), e.g. a test's own."""
+        super().__init__("kp_controller", context=context)
         declare_parameters(self, PARAMETER_SPECS, on_set=self._check_change)
         value = self._value
         self._period = value("control_period")
@@ -224,7 +226,7 @@ class ControllerNode(Node):
         self._signals, self._shutting_down, self._previous_handlers = 0, False, {}
         self._command_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
         self._reference_pub = self.create_publisher(PoseStamped, "~/reference", RELIABLE)
-        self._event_pub = self.create_publisher(String, "~/events", RELIABLE)
+        self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
         self._gripper = self.create_client(SetBool, "gripper/command")
         self._gripper_name = self.resolve_service_name("gripper/command")
         self._model_topic = self.create_subscription(String, value("model_topic"), self._on_model, LATCHED).topic_name

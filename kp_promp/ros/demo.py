@@ -178,7 +178,10 @@ def analyse_run(scenario: str, bag: Path, robot: PandaModel) -> tuple[RunResult,
             heights.append((stamp_seconds(message.header), message.pose.position.z))
         elif topic == "/kp_controller/events":
             events.append(json.loads(message.data))
-    start = next((e["stamp"] for e in events if e["event"] == "started"), None)
+    # the bag may begin with the end of the previous run (EVENT_LOG's history): this run is its last start
+    starts = [k for k, e in enumerate(events) if e["event"] == "started"]
+    events = events[starts[-1]:] if starts else []
+    start = events[0]["stamp"] if events else None
     end = next((e["stamp"] for e in events if e["event"] in ("done", "stopped")), None)
     t = np.array([s for s, _ in joints])
     ee = np.array([p for _, p in joints])

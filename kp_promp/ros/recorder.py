@@ -79,7 +79,7 @@ from std_srvs.srv import Trigger
 from kp_promp.demonstration import Demonstration, KeyPose, pose_from_document
 from kp_promp.documents import atomic_write_json, read_json, remove_temporaries
 from kp_promp.robot import BASE_FRAME
-from kp_promp.ros.common import (LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
+from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
                                  pose_to_msg, run_node, stamp_seconds)
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
@@ -167,7 +167,7 @@ class RecorderNode(Node):
         self._demo: dict | None = None
         self._demo_start = 0.0
         self._key_pub = self.create_publisher(PoseArray, "~/key_positions", LATCHED)
-        self._event_pub = self.create_publisher(String, "~/events", RELIABLE)
+        self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
         self._joint_topic = self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                                      RELIABLE).topic_name
         self._frame_topics = {name: self.create_subscription(
