@@ -11,7 +11,7 @@ setup:
 	@tools/bootstrap.sh
 
 test: setup
-	$(PY) -m pytest -q -n $(WORKERS) --dist worksteal --durations=15 test
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadscope --no-loadscope-reorder --durations=15 test
 
 demo: setup
 	$(PY) -m kp_promp.ros.demo --out out/demo

@@ -11,7 +11,7 @@ mcap_recorder:
     exclude_regex: ""            # topics matching this (re.search) are not recorded
     compression: "zstd"          # zstd | lz4 | none (none is rosbag2's default)
     chunk_size: 786432           # bytes of uncompressed chunk (rosbag2's default, 768 KiB), 1 .. 2^30
-    queue_depth: 1000            # subscription history (1 .. 10^6): absorbs pauses of the recorder without loss
+    queue_depth: 0               # subscription history: 0 keeps all (pauses of the recorder lose nothing), n > 0 keeps the last n
     discovery_period: 0.5        # seconds (> 0) between searches for new topics
     flush_period: 5.0            # close a chunk at least this often (s) so a crash loses little; 0: when full
     use_sim_time: false          # true: log times from /clock, recording starts at the first /clock

@@ -48,6 +48,22 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 import pytest  # noqa: E402
 
 
+#: Modules run first, longest first: with ``--dist loadscope --no-loadscope-reorder`` (the Makefile)
+#: each worker takes a whole module (so a module-scoped fixture runs once) in this order, so that
+#: the long ones start at once and the short ones fill the end, instead of one long module running
+#: on alone at the end while the other worker idles. Seconds measured on a 2-core machine.
+LONG_MODULES = ("test_study.py",  # ~400 s: the quick study
+                "test_integration.py",  # ~230 s: the end-to-end demo
+                )
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item) -> int:
+        name = item.path.name
+        return LONG_MODULES.index(name) if name in LONG_MODULES else len(LONG_MODULES)
+    items.sort(key=rank)  # stable: the order within a module, and of the other modules, is kept
+
+
 def pytest_unconfigure(config):
     if _domain_lock is not None:
         _domain_lock.close()  # the domain is free again (the OS would release it at exit anyway)

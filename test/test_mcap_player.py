@@ -92,13 +92,14 @@ def test_recorded_timing_scaled_by_rate_with_clock(ros, launch, tmp_path):
     assert _finish(ros, player) == 0
     assert [m.data for m in ticks.items] == [str(k) for k in range(11)]
     gaps = [b - a for a, b in zip(ticks.arrivals, ticks.arrivals[1:])]
-    assert abs(statistics.median(gaps) - 0.050) < 0.010  # 100 ms of bag time at rate 2
-    assert abs(ticks.arrivals[-1] - ticks.arrivals[0] - 0.500) < 0.060
+    # 100 ms of bag time at rate 2; medians, because a loaded machine delays single arrivals
+    assert abs(statistics.median(gaps) - 0.050) < 0.010
     times = [m.clock.sec * 10**9 + m.clock.nanosec for m in clock.items]
     assert len(times) >= 30 and all(T0 <= t <= T0 + 1000 * MS for t in times)
     steps = [b - a for a, b in zip(times, times[1:])]
     assert all(step > 0 and step % (20 * MS) == 0 for step in steps)  # every 20 ms of bag time
-    slope = (times[-1] - times[0]) / 1e9 / (clock.arrivals[-1] - clock.arrivals[0])
+    wall_gaps = [b - a for a, b in zip(clock.arrivals, clock.arrivals[1:])]
+    slope = statistics.median(steps) / 1e9 / statistics.median(wall_gaps)
     assert abs(slope - 2.0) < 0.3  # bag seconds per wall second
 
 

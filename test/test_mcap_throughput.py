@@ -7,9 +7,11 @@ The publisher waits at least a millisecond between states, so a loaded machine (
 worker) slows the stream instead of turning it into bursts. Its writers keep all samples until the
 recorder has them: with the nodes' keep last 10, a recorder process starved of the CPU for 10 ms by
 another test worker loses samples in transport (the writer overwrote them before the repair; the
-recorder counts and warns them), which says nothing about the recorder. So nothing here depends on
-the machine's speed or load. How fast the recorder is against keep-last-10 writers, over a minute
-at exactly 1 kHz, is measured by ``benchmarks/bench_recorder.py``.
+recorder counts and warns them), which says nothing about the recorder. What the recorder itself
+must do under load, its queue (keep all by default) holds: with keep last 1000 this test lost 4 %
+of the stream silently under the suite's load. So nothing here depends on the machine's speed or
+load. How fast the recorder is against keep-last-10 writers, over a minute at exactly 1 kHz, is
+measured by ``benchmarks/bench_recorder.py``.
 """
 
 from __future__ import annotations

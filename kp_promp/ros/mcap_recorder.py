@@ -15,7 +15,7 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
 - ``exclude_regex`` (string, ``""``): topics matching it (``re.search``) are not recorded.
 - ``compression`` (``zstd``): chunk compression, ``zstd``, ``lz4`` or ``none`` (rosbag2's default).
 - ``chunk_size`` (int, 786432): uncompressed chunk size in bytes.
-- ``queue_depth`` (int, 1000): history depth of each subscription.
+- ``queue_depth`` (int, 0): history of each subscription: keep last ``queue_depth``; 0 keeps all.
 - ``discovery_period`` (double, 0.5 s): how often the graph is searched for new topics.
 - ``flush_period`` (double, 5.0 s): a chunk is closed at least this often, so a crash loses at most
   that much; 0 closes chunks only when full (as rosbag2).
@@ -30,9 +30,14 @@ a relative name are resolved in the recorder's namespace.
 
 QoS, on purpose: each topic is subscribed once its publishers are discovered, with the request that
 matches all of their offers (rosbag2's adaptation): reliable only if every publisher is reliable,
-transient local only if every publisher is (so latched topics deliver their last messages), keep
-last ``queue_depth``. The deep queue absorbs pauses of this process (a chunk being compressed and
-written, which happens in the subscription callback) so that 1 kHz topics lose nothing. A
+transient local only if every publisher is (so latched topics deliver their last messages), and by
+default keep all: whatever arrives waits in the subscription's queue for as long as this process
+pauses (a chunk being compressed and written in the subscription callback, a disk stalled by other
+writers, a loaded CPU), so nothing is dropped here, silently, as a full keep-last queue drops its
+oldest message; the queue grows in memory instead, and is worked off. A message can then be lost
+only in a publisher's own keep-last history (the publisher overwrote it before it reached this
+process), which the middleware reports and the recorder warns about and counts ("lost in
+transport"). A ``queue_depth`` > 0 bounds the memory at the price of such silent drops. A
 publisher appearing later with a weaker offer is warned about (its messages cannot be received).
 
 The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
@@ -96,7 +101,8 @@ PARAMETER_SPECS: dict[str, Spec] = {
     "compression": Spec("zstd", "chunk compression", choices=("zstd", "lz4", "none"), read_only=True),
     "chunk_size": Spec(DEFAULT_CHUNK_SIZE, "bytes of uncompressed chunk (rosbag2's 768 KiB)", low=1,
                        high=2**30, read_only=True),
-    "queue_depth": Spec(1000, "history depth of each subscription", low=1, high=1_000_000, read_only=True),
+    "queue_depth": Spec(0, "history of each subscription: keep last this many; 0: keep all (nothing dropped "
+                           "here however long the recorder pauses)", low=0, high=1_000_000, read_only=True),
     "discovery_period": Spec(0.5, "s between searches for new topics", low=0.0, low_open=True, high=3600.0,
                              read_only=True),
     "flush_period": Spec(5.0, "s: a chunk is closed at least this often; 0: only when full", low=0.0,

@@ -92,11 +92,12 @@ def adapt_request_to_offers(offers: Sequence[QoSProfile], depth: int) -> QoSProf
 
     Reliable only if every publisher is reliable, transient local only if every publisher is (so
     latched messages are received); deadline and liveliness stay unspecified, which matches any
-    offer. ``depth`` is the subscription's history (keep last).
+    offer. ``depth`` is the subscription's history: keep last ``depth``, or keep all for 0.
     """
     best_effort = any(o.reliability != ReliabilityPolicy.RELIABLE for o in offers)
     latched = bool(offers) and all(o.durability == DurabilityPolicy.TRANSIENT_LOCAL for o in offers)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+    history = HistoryPolicy.KEEP_ALL if depth == 0 else HistoryPolicy.KEEP_LAST
+    return QoSProfile(history=history, depth=depth,
                       reliability=ReliabilityPolicy.BEST_EFFORT if best_effort else ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
