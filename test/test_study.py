@@ -17,7 +17,7 @@ from kp_promp.robot import READY_CONFIGURATION, PandaModel
 from sim_bridge.control import JointImpedanceIK, LinearMotion, solve_ik
 from sim_bridge.scenarios import ABOVE_BOX_POSES, GRASP_IN_DRILL, PREGRASP_IN_DRILL, RELEASE_POSES, make_scenario
 from sim_bridge.study.participants import TRAIT_SPREAD, VARIED_TRAITS, draw_participant, participant_plan
-from sim_bridge.study.protocol import LANDING_TIME, METHODS, PATH_PERIOD
+from sim_bridge.study.protocol import LANDING_TIME, METHODS, PATH_PERIOD, StudyConfig
 from sim_bridge.study.scene import WatchedScene
 from sim_bridge.study.statistics import bootstrap_median_difference, mann_whitney, shapiro, summarize
 from sim_bridge.study.teaching import teach_demonstration
@@ -165,13 +165,14 @@ def test_kp_promp_study_quick_writes_the_report(quick_study):
         assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     results = json.loads((out / "results.json").read_text())
     assert [p["name"] for p in results["participants"]] == ["KP1", "KP2", "FT1", "FT2"]
-    assert len(results["demonstrations"]) == 32 and len(results["models"]) == 12
+    assert len(results["demonstrations"]) == 32 and len(results["models"]) == 8  # 4 participants x "4", "all"
+    assert [m["model"] for m in results["models"][:2]] == ["4", "all"] and results["config"]["models"] == ["4", "all"]
     assert all(len(m["runs"]) == 2 for m in results["models"] if "learning_error" not in m)
     report = (out / "report.md").read_text()
     for heading in ("## Results next to the paper", "## Does it agree with the paper?", "## Statistics",
                     "## Participants", "## Limitations and deviations from the paper"):
         assert heading in report
-    assert "| 4 | " in report and "9.5 vs 4.5" in report
+    assert "| 4 | " in report and "| all | " in report and "| 6 | " not in report and "9.5 vs 4.5" in report
 
 
 def test_the_report_is_rendered_again_from_its_results(quick_study, tmp_path):
@@ -223,3 +224,9 @@ def test_study_workers_end_when_the_study_process_is_killed(tmp_path):
     for pid in alive:
         os.kill(pid, 9)
     assert not alive, f"workers {alive} outlived the study process"
+
+
+@pytest.mark.parametrize("models", [("all", "4"), ("4",), ("6", "all"), ("4", "4", "all"), ("4", "8", "all")])
+def test_a_study_of_models_out_of_order_or_without_4_and_all_is_refused(models):
+    with pytest.raises(ValueError, match="models must be"):
+        StudyConfig(models=models)

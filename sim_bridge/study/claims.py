@@ -9,7 +9,7 @@ measured, with a verdict at the paper's significance level :data:`ALPHA`. :func:
 
 from __future__ import annotations
 
-from sim_bridge.study.protocol import METHODS, MODELS
+from sim_bridge.study.protocol import METHODS
 
 __all__ = ["ALPHA", "PAPER", "claims", "fmt", "fmt_p"]
 
@@ -70,7 +70,7 @@ def claims(summary: dict) -> list[tuple[str, str, str]]:
     sg, tests, eff, ho = summary["sigma"], summary["tests"], summary["effort"], summary["handover"]
     n = summary["participants_per_method"]
     rows = []
-    for model in ("4", "6"):
+    for model in (m for m in ("4", "6") if m in summary["models"]):
         kp, ft = sg[model]["KP"]["median"], sg[model]["FT"]["median"]
         rows.append((f"sigma: KP above FT with {model} demonstrations (MWU p < .01)"
                      + (", medians 9.5 vs 4.5" if model == "4" else ""),
@@ -85,10 +85,10 @@ def claims(summary: dict) -> list[tuple[str, str, str]]:
     rows.append(("sigma improves with more demonstrations, for both methods",
                  ", ".join(f"{m}: {fmt(sg['4'][m]['median'])} -> {fmt(sg['all'][m]['median'])}" for m in METHODS),
                  "**agrees**" if improves else "**disagrees**"))
-    counts = ", ".join(f"{model}: KP {ho[model]['KP']}/{n}, FT {ho[model]['FT']}/{n}" for model in MODELS)
+    counts = ", ".join(f"{model}: KP {ho[model]['KP']}/{n}, FT {ho[model]['FT']}/{n}" for model in summary["models"])
     rows.append(("handover: KP succeeds more often (5/8 with 4 demos, 6/8 with all; FT 0, 0 and 2 of 8)", counts,
                  _handover_verdict(ho)))
-    for model in MODELS:
+    for model in summary["models"]:
         kp, ft = eff[model]["KP"]["median"], eff[model]["FT"]["median"]
         rows.append((f"e: KP below FT with {model} demonstrations (MWU p < .01)",
                      f"medians {fmt(kp)} vs {fmt(ft)} m^2/s^3, p = {fmt_p(tests[model]['effort_mwu'])} over the runs "
@@ -96,7 +96,7 @@ def claims(summary: dict) -> list[tuple[str, str, str]]:
                      _effort_verdict(kp, ft, tests[model])))
     demos = summary["demonstrations"]["effort_median"]
     below = demos is not None and all(eff[model][m]["median"] is not None and eff[model][m]["median"] < demos
-                                      for model in MODELS for m in METHODS)
+                                      for model in summary["models"] for m in METHODS)
     rows.append(("e: both methods below the demonstrations", f"demonstrations median {fmt(demos)} m^2/s^3",
                  "**agrees**" if below else "**disagrees** for at least one group"))
     return rows

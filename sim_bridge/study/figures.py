@@ -13,7 +13,7 @@ import numpy as np
 
 from kp_promp.plotting import pyplot, save_figure
 from sim_bridge.study.measures import demo_efforts
-from sim_bridge.study.protocol import METHODS, MODELS
+from sim_bridge.study.protocol import METHODS
 
 __all__ = ["COLORS", "plot_effort", "plot_success"]
 
@@ -46,10 +46,11 @@ def plot_success(summary: dict, path: Path, seed: int) -> None:
     """Fig. 5: sigma per method and number of demonstrations."""
     plt, rng = pyplot(), np.random.default_rng(seed)
     figure, ax = plt.subplots(figsize=(7, 4))
-    for k, model in enumerate(MODELS):
+    models = summary["models"]
+    for k, model in enumerate(models):
         for j, method in enumerate(METHODS):
             _violin(ax, summary["sigma"][model][method]["values"], 3 * k + j, COLORS[method], rng)
-    ax.set_xticks([3 * k + 0.5 for k in range(len(MODELS))], [f"{m} demonstrations" for m in MODELS])
+    ax.set_xticks([3 * k + 0.5 for k in range(len(models))], [f"{m} demonstrations" for m in models])
     ax.set_ylabel("cumulative success score sigma")
     ax.set_ylim(-0.5, 2 * summary["runs_per_model"] + 0.5)
     _legend(ax, plt, METHODS)
@@ -63,7 +64,7 @@ def plot_effort(results: dict, summary: dict, path: Path, seed: int) -> None:
     figure, ax = plt.subplots(figsize=(8, 4))
     _violin(ax, demo_efforts(results), 0, COLORS["demos"], rng, log=True)
     labels, ticks = ["demonstrations"], [0.0]
-    for k, model in enumerate(MODELS):
+    for k, model in enumerate(summary["models"]):
         for j, method in enumerate(METHODS):
             _violin(ax, summary["effort"][model][method]["values"], 2 + 3 * k + j, COLORS[method], rng, log=True)
         labels.append(f"{model} demonstrations")

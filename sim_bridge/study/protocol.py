@@ -59,21 +59,30 @@ LANDING_TIME = 1.0
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """What to run: participants per method, test scenarios, seed, worker processes."""
+    """What to run: participants per method, test scenarios, seed, worker processes, models.
+
+    ``models`` are labels of :data:`DEMO_COUNTS`, in its order; "4" and "all" are always among
+    them, as the paper's claims compare the two.
+    """
 
     participants: int = 8
     tests: tuple[str, ...] = tuple(s.name for s in TEST_SCENARIOS) + (HANDOVER,)
     seed: int = 0
     workers: int = 2
+    models: tuple[str, ...] = MODELS
 
     def __post_init__(self) -> None:
         if self.participants < 1 or self.workers < 1:
             raise ValueError("participants and workers must be positive")
+        if (tuple(m for m in MODELS if m in self.models) != tuple(self.models)
+                or not {"4", "all"} <= set(self.models)):
+            raise ValueError(f"models must be labels of {MODELS} in that order, with 4 and all: {self.models}")
 
     @classmethod
     def quick(cls, seed: int = 0, workers: int = 2) -> StudyConfig:
-        """2 participants per method, one static test pose and the handover."""
-        return cls(2, (TEST_SCENARIOS[0].name, HANDOVER), seed, workers)
+        """2 participants per method, the models of 4 and of all demonstrations, one static test pose and
+        the handover: the whole pipeline in about a third of the CPU time of all three models."""
+        return cls(2, (TEST_SCENARIOS[0].name, HANDOVER), seed, workers, models=("4", "all"))
 
 
 def derive_seed(study_seed: int, *keys: int) -> int:

@@ -14,7 +14,7 @@ from pathlib import Path
 from kp_promp.documents import atomic_write_json
 from sim_bridge.study.claims import PAPER, claims, fmt, fmt_p
 from sim_bridge.study.figures import plot_effort, plot_success
-from sim_bridge.study.protocol import METHODS, MODELS
+from sim_bridge.study.protocol import METHODS
 from sim_bridge.study.statistics import BOOTSTRAP_SAMPLES, summarize
 
 __all__ = ["render_markdown", "write_report"]
@@ -32,7 +32,7 @@ def _table(summary: dict) -> list[str]:
     lines = _header("demos", "median sigma KP", "median sigma FT", "paper", "MWU p", "handover KP", "handover FT",
                     "paper", "median e KP", "median e FT", "MWU p")
     paper_s, paper_h = PAPER["sigma_median"], PAPER["handover"]
-    for model in MODELS:
+    for model in summary["models"]:
         lines.append(
             f"| {model} | {fmt(sg[model]['KP']['median'])} | {fmt(sg[model]['FT']['median'])} | "
             f"{fmt(paper_s['KP'][model])} vs {fmt(paper_s['FT'][model])} | {fmt_p(tests[model]['sigma_mwu'])} | "
@@ -52,7 +52,7 @@ def _statistics(summary: dict) -> list[str]:
     """The tables of the tests of sigma and e."""
     lines = _header("demos", "measure", "Shapiro-Wilk p KP", "Shapiro-Wilk p FT", "MWU U", "MWU p",
                     "95 % CI of median difference KP - FT (bootstrap)")
-    for model in MODELS:
+    for model in summary["models"]:
         t = summary["tests"][model]
         for name, mwu, shap, ci in (("sigma", t["sigma_mwu"], t["sigma_shapiro"], t["sigma_median_difference_ci"]),
                                     ("e (all static runs)", t["effort_mwu"], t["effort_shapiro"],
@@ -67,7 +67,7 @@ def _statistics(summary: dict) -> list[str]:
     lines.append("")
     lines.extend(_header("demos", "per-participant medians", "successful runs only (median KP / FT)", "KP vs demos",
                          "FT vs demos"))
-    for model in MODELS:
+    for model in summary["models"]:
         t, e = summary["tests"][model], summary["effort"][model]
         lines.append(f"| {model} | {fmt_p(t['effort_participant_mwu'])} | {fmt_p(t['effort_successful_mwu'])} "
                      f"({fmt(e['KP']['successful_median'])} / {fmt(e['FT']['successful_median'])}, n = "
@@ -144,7 +144,7 @@ def render_markdown(results: dict, summary: dict) -> str:
         "Median duration T (s) of the learned skills (KP: the time-optimal timing at the limits; FT: the mean "
         "demonstrated durations), without the gripper dwells: "
         + "; ".join(f"{model} demonstrations: KP {fmt(summary['skill_duration'][model]['KP'])}, FT "
-                    f"{fmt(summary['skill_duration'][model]['FT'])}" for model in MODELS) + ".", "",
+                    f"{fmt(summary['skill_duration'][model]['FT'])}" for model in summary["models"]) + ".", "",
         "Failure reasons of excluded demonstrations: "
         + ("; ".join(f"{m}: {', '.join(demos[m]['failures']) or 'none'}" for m in METHODS)) + ".", "",
         *_method_text(settings), "",

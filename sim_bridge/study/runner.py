@@ -26,7 +26,7 @@ from typing import Callable
 
 from kp_promp.runtime import single_threaded_blas
 from sim_bridge.study.participants import TRAIT_SPREAD, VARIED_TRAITS, draw_participant
-from sim_bridge.study.protocol import (A_MAX, GAINS, HANDOVER_CAMERA, LANDING_TIME, METHODS, MODELS, PATH_PERIOD,
+from sim_bridge.study.protocol import (A_MAX, GAINS, HANDOVER_CAMERA, LANDING_TIME, METHODS, PATH_PERIOD,
                                        REGULARIZATION, V_MAX, StudyConfig)
 from sim_bridge.study.reproduction import evaluate
 from sim_bridge.study.teaching import teach_demonstration
@@ -76,10 +76,10 @@ def run_study(config: StudyConfig) -> dict:
                         "teaching")
         taught = time.perf_counter() - started
         demos = {p.name: [r.demo for r in teaching if r.participant == p.name and r.success] for p in participants}
-        tasks = [(p, model, demos[p.name], config.tests, config.seed) for p in participants for model in MODELS]
+        tasks = [(p, model, demos[p.name], config.tests, config.seed) for p in participants for model in config.models]
         models = _map(executor, evaluate, tasks, "models")
     results = {
-        "config": {**asdict(config), "tests": list(config.tests)},
+        "config": {**asdict(config), "tests": list(config.tests), "models": list(config.models)},
         "settings": _settings(),
         "code": code,
         "participants": [{"name": p.name, "method": p.method, "seed": p.seed, "order": list(p.order),

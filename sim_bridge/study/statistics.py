@@ -57,11 +57,17 @@ def bootstrap_median_difference(a: Sequence[float], b: Sequence[float], rng: np.
     return [float(v) for v in np.percentile(diff, [2.5, 97.5])]
 
 
+def study_models(results: dict) -> tuple[str, ...]:
+    """The models a study ran (results written before ``models`` was recorded ran all of them)."""
+    return tuple(results["config"].get("models", MODELS))
+
+
 def summarize(results: dict) -> dict:
     """Every number of the report, computed from the raw results (seeded by the study seed)."""
     rng = np.random.default_rng(results["config"]["seed"])
-    summary = {"sigma": {}, "handover": {}, "effort": {}, "tests": {}}
-    for model in MODELS:
+    models = study_models(results)
+    summary = {"models": list(models), "sigma": {}, "handover": {}, "effort": {}, "tests": {}}
+    for model in models:
         s = {m: sigma(results, m, model) for m in METHODS}
         e = {m: efforts(results, m, model) for m in METHODS}
         ok = {m: efforts(results, m, model, successful_only=True) for m in METHODS}
@@ -82,7 +88,7 @@ def summarize(results: dict) -> dict:
             "effort_vs_demos_mwu": {m: mann_whitney(e[m], demo_efforts(results)) for m in METHODS},
         }
     summary["skill_duration"] = {model: {m: _median(skill_durations(results, m, model)) for m in METHODS}
-                                 for model in MODELS}
+                                 for model in models}
     summary["demonstrations"] = _demonstration_summary(results)
     summary["participants_per_method"] = results["config"]["participants"]
     summary["runs_per_model"] = len(results["config"]["tests"])
