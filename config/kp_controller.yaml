@@ -43,6 +43,10 @@ kp_controller:
     payload_mass: 0.0
     # fraction of the nominal joint friction fed forward [0.0 <= value <= 1.0; run time]
     friction_compensation: 0.8
+    # re-time the rest of the motion from the current reference when a new object pose moves the remaining key positions (eq. 3's exact limits); false: the offline timing, as in the paper; used from the next ~/start [run time]
+    retiming: false
+    # fuse a new object pose (eq. 5-6, the key orientations) and re-time on a worker thread, the latest pose winning: every cycle within budget (a real arm); false: in the pose callback, deterministic for lockstep runs and replays (read-only)
+    background_fusion: false
     # prefix of the joint and link names: panda or fr3 (franka_ros2's FR3) (read-only)
     joint_prefix: panda
     # the robot's URDF; empty: the robot_description topic when one is published, else the bundled Panda (read-only)

@@ -210,7 +210,10 @@ def test_rounding_travels_through_the_controller_less_than_the_command_tolerance
 
 @pytest.mark.timeout(300)
 def test_replayed_control_run_reproduces_the_commands(ros, launch):
-    controller = launch("kp_controller", "--ros-args", "-p", "payload_mass:=1.0")
+    # this process feeds the states one by one: a pause of it on a loaded machine is no stale robot,
+    # so the watchdog waits longer than any such pause (stamps stay 1 ms apart, far below it)
+    controller = launch("kp_controller", "--ros-args", "-p", "payload_mass:=1.0", "-p", "joint_state_timeout:=10.0",
+                        "-p", "start_state_timeout:=10.0")
     model = ros.node.create_publisher(String, "/kp_learner/model", LATCHED)
     model.publish(String(data=(BAGS / "model.json").read_text()))
     joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)

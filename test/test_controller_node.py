@@ -72,6 +72,7 @@ class Robot:
         self.pose_pub = ros.node.create_publisher(PoseStamped, pose_topic, RELIABLE)
         self.joints_on, self.camera_on, self.nan, self.velocity, self.stamp_offset = True, True, False, 0.0, 0.0
         self.leap_every = 0  # every n-th joint state (if n > 0) is stamped at the end of 32-bit time
+        self.drill = DRILL  # the pose the camera sees
         self.states = 0
         self.timer = ros.node.create_timer(ROBOT_PERIOD, self.publish)
 
@@ -91,9 +92,9 @@ class Robot:
             return
         pose = PoseStamped()
         pose.header.frame_id, pose.header.stamp = "panda_link0", stamp
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = DRILL[0]
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = self.drill[0]
         o = pose.pose.orientation
-        o.x, o.y, o.z, o.w = DRILL[1]
+        o.x, o.y, o.z, o.w = self.drill[1]
         self.pose_pub.publish(pose)
 
 
@@ -383,6 +384,36 @@ def test_names_follow_the_namespace_and_remappings(ros, launch, long_model):
     assert ros.node.count_subscribers("/arm/kp_learner/model") == 1
 
 
+def test_a_moved_drill_is_fused_and_retimed_on_the_worker_thread(ros, launch, long_model):
+    """retiming and background_fusion on: a push of the drill re-times the rest of the run, and the
+    commands stay within the limits and rate-limited throughout; the stop is as safe as ever."""
+    controller = Controller(ros, launch, "-p", "retiming:=true", "-p", "background_fusion:=true")
+    controller.load(long_model)
+    controller.start()
+    started = controller.wait_for("started")
+    assert started["retiming"] is True and started["background_fusion"] is True
+    assert ros.spin_until(lambda: len(controller.commands) > 200, 20)
+    controller.robot.drill = ([DRILL[0][0] + 0.06, DRILL[0][1] + 0.04, 0.0], DRILL[1])  # pushed 7 cm
+    assert ros.spin_until(lambda: len(controller.commands) > 1200, 60)
+    assert controller.call("stop").success
+    stopped = controller.wait_for("stopped")
+    assert stopped["retimings"] >= 1, stopped
+    assert_safe_stop(controller, controller.wait_for("idle"))
+    assert "Traceback" not in controller.output()
+
+
+def test_retiming_is_off_by_default_and_counts_none(ros, launch, long_model):
+    controller = Controller(ros, launch)
+    controller.load(long_model)
+    controller.start()
+    started = controller.wait_for("started")
+    assert started["retiming"] is False and started["background_fusion"] is False
+    controller.robot.drill = ([DRILL[0][0] + 0.06, DRILL[0][1] + 0.04, 0.0], DRILL[1])
+    assert ros.spin_until(lambda: len(controller.commands) > 600, 30)
+    assert controller.call("stop").success
+    assert controller.wait_for("stopped")["retimings"] == 0
+
+
 # -- parameters ------------------------------------------------------------------------------------
 
 
@@ -396,7 +427,9 @@ def _start_up_cases():
     for name, spec in PARAMETER_SPECS.items():
         if name in DESCRIPTION_SPECS:
             continue  # below
-        if isinstance(spec.default, (int, float)):
+        if isinstance(spec.default, bool):
+            cases += [(name, "maybe", "expected bool"), (name, "1", "expected bool")]
+        elif isinstance(spec.default, (int, float)):
             cases.append((name, repr(spec.high * 2), "must be <="))
             cases.append((name, repr(_below(spec)), "must be >"))
             cases.append((name, "fast", "expected"))
@@ -454,6 +487,9 @@ def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, l
     for name, spec in PARAMETER_SPECS.items():
         if name not in RUN_TIME_PARAMETERS:
             refused.append((name, spec.default, "read-only"))  # even its own value
+            continue
+        if isinstance(spec.default, bool):
+            refused += [(name, "fast", "type"), (name, 1, "type")]
             continue
         refused += [(name, "fast", "type"), (name, spec.high * 2, ""), (name, _below(spec), "")]
         if isinstance(spec.default, float):

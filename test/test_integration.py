@@ -12,7 +12,7 @@ import pytest
 
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, learn
-from kp_promp.ros.bag import bag_summary
+from kp_promp.ros.bag import bag_summary, read_messages
 from kp_promp.ros.demo import run_demo
 
 
@@ -36,8 +36,11 @@ def test_teaching_through_the_services_writes_the_demonstrations(demo_run):
         grasp = demo.frames["drill"].inverse().apply(demo.key_positions[2])
         assert abs(grasp[0] - 0.02) < 0.02 and abs(grasp[1]) < 0.02 and abs(grasp[2] - 0.185) < 0.02
         assert 0.18 < demo.key_positions[4][0] < 0.42 and 0.33 < demo.key_positions[4][1] < 0.57
-    events = bag_summary(out / "bags" / "teaching.mcap").counts()
-    assert events["/kp_recorder/events"] == 2 * (1 + 5 + 1)  # start, five insert_here, finish
+    events = [json.loads(m.data) for _, m, _ in read_messages(out / "bags" / "teaching.mcap", ["/kp_recorder/events"])]
+    taught = [e["event"] for e in events if e["ok"]]
+    assert taught == 2 * ["start_demo", *["insert_here"] * 5, "finish_demo"], taught
+    # the rest: start_demo refused while the recorder had no joint state yet (the teacher retries)
+    assert all(e["event"] == "start_demo" and "joint state" in e["message"] for e in events if not e["ok"]), events
 
 
 @pytest.mark.timeout(900)

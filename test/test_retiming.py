@@ -298,8 +298,11 @@ def test_the_threaded_hand_over_is_race_free(model, robot):
 
         thread = threading.Thread(target=camera)
         thread.start()
-        seen = set()
-        for _ in range(1500):
+        seen, cycles = set(), 0
+        # cycles until the camera is through and several updates were taken over (on a loaded machine
+        # the worker may finish few of them per 1000 cycles); at most 10 s of phase, within the skill
+        while (thread.is_alive() or len(seen) <= 3) and cycles < 10_000:
+            cycles += 1
             controller.step(q, dq, 0.001)
             active = controller._active
             seen.add(id(active))

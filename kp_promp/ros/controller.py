@@ -62,9 +62,14 @@ is rate-limited from the torque on the wire; a refused start leaves the stop run
 SIGTERM stops the run this way and exits when ``idle``; a second signal cuts the hold short (the
 ramp is always completed; SIGKILL is the way out that leaves the last torque on the arm).
 
-Parameters: :data:`PARAMETER_SPECS`. The gains (``stiffness`` ... ``friction_compensation``)
-and ``reference_divider`` may be set at run time (gains: from the next ``~/start``; the
-divider at once); every other parameter is read-only.
+Parameters: :data:`PARAMETER_SPECS`. The gains (``stiffness`` ... ``friction_compensation``),
+``retiming`` and ``reference_divider`` may be set at run time (gains and ``retiming``: from the
+next ``~/start``; the divider at once); every other parameter is read-only.
+
+Re-timing and the fusion (docs/design.md): with ``retiming`` a new object pose that moves the
+remaining key positions re-times the rest of the motion (``started`` says whether it is on, the
+run's end event counts ``retimings``); with ``background_fusion`` the fusion and the re-timing run
+on a worker thread (the numba kernels compiled at start-up) instead of in the pose callback.
 """
 
 from __future__ import annotations
@@ -89,6 +94,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
+from kp_promp import kernels
 from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
 from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
@@ -159,6 +165,14 @@ PARAMETER_SPECS: dict[str, Spec] = {
                          low=0.0, high=3.0, constraints="the Panda carries at most 3 kg"),
     "friction_compensation": Spec(_GAINS.friction_compensation, "fraction of the nominal joint friction fed forward",
                                   low=0.0, high=1.0),
+    "retiming": Spec(False, "re-time the rest of the motion from the current reference when a new object pose "
+                            "moves the remaining key positions (eq. 3's exact limits; kp_promp.retiming); false: "
+                            "the offline timing, as in the paper; used from the next ~/start"),
+    "background_fusion": Spec(False, "fuse a new object pose (eq. 5-6, the key orientations) and re-time on a "
+                                     "worker thread, the latest pose winning, used from the first cycle after it "
+                                     "is ready: every cycle within budget (a real arm); false: in the pose callback, "
+                                     "so that lockstep runs and replays are deterministic",
+                              read_only=True),
     **DESCRIPTION_SPECS,
 }
 #: ``name -> (default, description)``, as test_nodes reads it.
@@ -169,7 +183,7 @@ GAIN_PARAMETERS = ("stiffness", "damping", "tracking_std", "velocity_tracking_st
                    "orientation_gain", "orientation_damping", "max_angular_velocity", "gripper_dwell", "payload_mass",
                    "friction_compensation")
 #: Parameters that may be set at run time; all others are read-only.
-RUN_TIME_PARAMETERS = (*GAIN_PARAMETERS, "reference_divider")
+RUN_TIME_PARAMETERS = (*GAIN_PARAMETERS, "reference_divider", "retiming")
 assert all(PARAMETER_SPECS[name].read_only == (name not in RUN_TIME_PARAMETERS) for name in PARAMETER_SPECS)
 
 
@@ -201,6 +215,9 @@ class ControllerNode(Node):
         self._start_timeout, self._pose_timeout = value("start_state_timeout"), value("object_pose_timeout")
         self._divider, self._hold_time = value("reference_divider"), value("stop_hold_time")
         self._frames = tuple(f for f in value("frames") if f)
+        self._background = value("background_fusion")
+        if self._background:
+            kernels.warm_up()  # compiles (or loads from numba's cache) now, not in the first fusion
         self.gains = self._read_gains()
         self.robot = RobotDescription(self, on_change=self._use_robot)
         # the limits of the model in use (an FR3 waiting for its description: the Panda's until then)
@@ -393,7 +410,9 @@ class ControllerNode(Node):
                 raise ValueError(f"the latest joint state is not one of a Panda: {implausible}")
             self._check_fresh_poses(state.stamp)
             gains = self._read_gains()
-            skill = SkillController(self.model, gains, robot, self._limits, dt=self._period)
+            retiming = self.get_parameter("retiming").value
+            skill = SkillController(self.model, gains, robot, self._limits, dt=self._period, retiming=retiming,
+                                    background=self._background)
             events = skill.start(state.q, state.dq, self._current_poses())
         except Exception as error:  # noqa: BLE001 - ValueError expected; a refused start must not end a stop
             response.success, response.message = False, f"not started: {error}"
@@ -408,7 +427,8 @@ class ControllerNode(Node):
         self._last_command, self._last_cycle, self._refusal, self._dropped = time.monotonic(), time.monotonic(), None, 0
         self._event("started", duration=self.model.timing.total,
                     gains={**{name: getattr(gains, name) for name in GAIN_PARAMETERS if name != "damping"},
-                           "damping": gains.position_damping})
+                           "damping": gains.position_damping},
+                    retiming=skill.retiming.enabled, background_fusion=self._background)
         for event in events:
             self._command_gripper(event.action == "close", event.key)
         # answer the latest state at once: a lockstep sim waits for this command to step
@@ -432,10 +452,8 @@ class ControllerNode(Node):
     def _end_run(self, event: str, reason: str, message: str) -> None:
         """End the run: report why, then ramp the torque to zero and hold it (module docstring)."""
         skill, self.skill = self.skill, None
-        close = getattr(skill, "close", None)
-        if close is not None:
-            close()
-        self._event(event, reason=reason, message=message)
+        skill.close()  # the background worker, if any
+        self._event(event, reason=reason, message=message, retimings=skill.retimings)
         if self._wire is None:  # nothing sent since the last stop held zero: nothing to ramp
             self.get_logger().info(f"{message}: no command to ramp down")
             self._settle(_Stop(reason, TorqueGuard(self._limits, self._period)), 0.0)

@@ -89,6 +89,9 @@ class Demo:
         self.client.node.create_subscription(String, "/kp_learner/model", self.models.append, LATCHED)
         self.client.node.create_subscription(String, "/kp_controller/events",
                                              lambda m: self.events.append(json.loads(m.data)), RELIABLE)
+        self.recorder_events: list[dict] = []
+        self.client.node.create_subscription(String, "/kp_recorder/events",
+                                             lambda m: self.recorder_events.append(json.loads(m.data)), RELIABLE)
 
     def check_alive(self) -> None:
         dead = [name for name in self.supervisor.dead() if name in ESSENTIAL]
@@ -112,6 +115,10 @@ class Demo:
         while teacher.poll() is None:
             self.check_alive()
             self.client.spin_for(0.5)
+        # the last finish_demo travels to the bag as to this client: once it is here, stop the bag (which
+        # then writes what it has received; a bag stopped as the teacher exits could miss that event)
+        self.client.spin_until(lambda: sum(e["event"] == "finish_demo" and e["ok"] for e in self.recorder_events)
+                               >= len(scenarios), 10.0)
         self.supervisor.stop(process)
         if teacher.returncode != 0:
             raise RuntimeError(f"the scripted teacher failed (exit {teacher.returncode}); see logs/sim_teacher.log")
@@ -152,6 +159,8 @@ class Demo:
         finished = self.client.spin_until(
             lambda: self.check_alive() or any(e["event"] in ("done", "stopped") for e in self.events[count:]),
             timeout)
+        # the bag also takes the safe stop (its ramp to zero and hold) up to its idle event
+        self.client.spin_until(lambda: any(e["event"] == "idle" for e in self.events[count:]), 10.0)
         self.supervisor.stop(process)
         if not finished:
             raise RuntimeError(f"{scenario}: the controller did not finish within {timeout:.0f} s")
