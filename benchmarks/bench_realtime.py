@@ -12,7 +12,10 @@ one DDS hop more than the controller sees, so an upper bound of its own latency.
 without a command counts as missed. Prints p50/p99/p99.9 and the share of missed periods next
 to the goals (p99.9 < 1 ms, < 0.1 % missed).
 
-Usage: ``.venv/bin/python benchmarks/bench_realtime.py [--seconds 60]``
+``--background-fusion`` starts the controller with ``background_fusion:=true`` (the fusion after
+each camera pose on its worker thread instead of in the pose callback).
+
+Usage: ``.venv/bin/python benchmarks/bench_realtime.py [--seconds 60] [--background-fusion]``
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ MISSED_GOAL = 1e-3  # share of 1 ms periods
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--background-fusion", action="store_true", help="kp_controller's background_fusion:=true")
     args = parser.parse_args()
     domain = claim_domain()
     from sensor_msgs.msg import JointState
@@ -48,7 +52,8 @@ def main() -> int:
     processes = [subprocess.Popen([str(bin_dir / name), "--ros-args", *extra], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.STDOUT)
                  for name, extra in (("sim_bridge", ["-p", "mode:=realtime", "-p", "scenario:=demo1"]),
-                                     ("kp_controller", ["-p", "payload_mass:=1.0"]))]
+                                     ("kp_controller", ["-p", "payload_mass:=1.0", "-p",
+                                                        f"background_fusion:={str(args.background_fusion).lower()}"]))]
     client = RosClient("bench_realtime")
     states, commands, ends = [], [], []
     node = client.node
