@@ -148,15 +148,21 @@ def test_statistics_of_the_report():
     assert [low, high] == pytest.approx([reference.low, reference.high], rel=1e-12), "scipy's resamples"
 
 
+#: s: a guard against a hung study, not a budget. The quick study needs about 200 s alone on 2 cores,
+#: and over 600 s (the suite's default timeout) while another test worker and a busy process share them.
+STUDY_HANG = 1800
+
+
 @pytest.fixture(scope="module")
 def quick_study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     result = subprocess.run([sys.executable, "-m", "kp_promp.cli", "study", "--quick", "-o", str(out)],
-                            capture_output=True, text=True, cwd=ROOT, timeout=900)
+                            capture_output=True, text=True, cwd=ROOT, timeout=STUDY_HANG)
     assert result.returncode == 0, result.stderr[-3000:]
     return out, result
 
 
+@pytest.mark.timeout(STUDY_HANG + 60)  # the module fixture's run counts towards the first test using it
 def test_kp_promp_study_quick_writes_the_report(quick_study):
     out, result = quick_study
     assert json.loads(result.stdout)["written"] == [str(out / name) for name in
@@ -175,6 +181,7 @@ def test_kp_promp_study_quick_writes_the_report(quick_study):
     assert "| 4 | " in report and "| all | " in report and "| 6 | " not in report and "9.5 vs 4.5" in report
 
 
+@pytest.mark.timeout(STUDY_HANG + 60)
 def test_the_report_is_rendered_again_from_its_results(quick_study, tmp_path):
     out, _ = quick_study
     result = subprocess.run([sys.executable, "-m", "kp_promp.cli", "study", "--from-results",
