@@ -187,6 +187,24 @@ def test_core_imports_neither_ros_nor_the_sim():
     assert [m for m in loaded if forbidden_to_the_core(m)] == []
 
 
+def test_the_package_imports_its_public_api_on_first_use():
+    """A node module does not load the learning (kp_promp.model, scipy.optimize) through the package's
+    re-exports; every name of ``kp_promp.__all__`` still resolves, to the module that defines it."""
+    code = ("import json, sys\n"
+            "import kp_promp.ros.recorder\n"
+            "loaded = sorted(sys.modules)\n"
+            "from kp_promp import *\n"
+            "import kp_promp\n"
+            "homes = {name: getattr(kp_promp, name).__module__ for name in kp_promp.__all__}\n"
+            "print(json.dumps([loaded, homes, learn.__module__, hasattr(kp_promp, 'no_such_name')]))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    loaded, homes, star, unknown = json.loads(out.stdout)
+    assert "kp_promp.ros.recorder" in loaded
+    assert [m for m in ("kp_promp.model", "kp_promp.timing", "scipy.optimize", "scipy.linalg") if m in loaded] == []
+    assert len(homes) == 18 and homes["learn"] == star == "kp_promp.model" and homes["Pose"] == "kp_promp.transforms"
+    assert all(home.startswith("kp_promp.") for home in homes.values()) and not unknown
+
+
 CLEAN_CORE_MODULE = '''"""Uses kp_promp.timing; the nodes (kp_promp.ros) and sim_bridge are not needed."""
 import importlib
 import json
