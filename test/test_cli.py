@@ -31,6 +31,14 @@ def demo_files(tmp_path_factory):
     return paths
 
 
+@pytest.fixture(scope="module")
+def model_of_three(demo_files, tmp_path_factory):
+    """A model learned by the CLI from the first three demonstrations (only read by the tests)."""
+    model = tmp_path_factory.mktemp("model") / "model.json"
+    run("learn", *demo_files[:3], "-o", model, "--v-max", "0.15", "--a-max", "2")
+    return model
+
+
 def test_timing_prints_durations_and_total(tmp_path):
     keys = [[0.45, 0.0, 0.45], [0.55, -0.25, 0.2], [0.55, -0.25, 0.08], [0.45, 0.3, 0.3]]
     path = tmp_path / "keys.json"
@@ -80,12 +88,10 @@ def test_learn_info_predict_plot(demo_files, tmp_path):
     (["predict", "{model}", "--frame", "drill=0,0,0,0,0,0,3"], "not a unit quaternion"),
     (["info", "{keys}"], r"keys.json: \$: .* is not of type 'object'"),
 ])
-def test_bad_input_is_one_clear_line(demo_files, tmp_path, args, message):
+def test_bad_input_is_one_clear_line(model_of_three, tmp_path, args, message):
     keys = tmp_path / "keys.json"
     keys.write_text("[[0, 0, 0], [0.1, 0, 0]]")
-    model = tmp_path / "model.json"
-    run("learn", *demo_files[:3], "-o", model, "--v-max", "0.15", "--a-max", "2")
-    result = run(*[a.format(keys=keys, model=model) for a in args], check=False)
+    result = run(*[a.format(keys=keys, model=model_of_three) for a in args], check=False)
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     assert re.search(message, result.stderr), result.stderr
