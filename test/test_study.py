@@ -170,10 +170,17 @@ def test_kp_promp_study_quick_writes_the_report(quick_study):
     for figure in ("success_score.png", "effort.png"):
         assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     results = json.loads((out / "results.json").read_text())
-    assert [p["name"] for p in results["participants"]] == ["KP1", "KP2", "FT1", "FT2"]
-    assert len(results["demonstrations"]) == 32 and len(results["models"]) == 8  # 4 participants x "4", "all"
+    assert [p["name"] for p in results["participants"]] == ["KP1", "FT1"]
+    assert len(results["demonstrations"]) == 16 and len(results["models"]) == 4  # 2 participants x "4", "all"
     assert [m["model"] for m in results["models"][:2]] == ["4", "all"] and results["config"]["models"] == ["4", "all"]
     assert all(len(m["runs"]) == 2 for m in results["models"] if "learning_error" not in m)
+    summary = results["summary"]  # the statistics ran on these runs: sigma is the sum of each model's points
+    for model in ("4", "all"):
+        for method in ("KP", "FT"):
+            points = [sum(r["points"] for r in m["runs"]) for m in results["models"]
+                      if m["model"] == model and m["method"] == method]
+            assert summary["sigma"][model][method]["values"] == points
+        assert summary["tests"][model]["sigma_mwu"]["n"] == [1, 1]
     report = (out / "report.md").read_text()
     for heading in ("## Results next to the paper", "## Does it agree with the paper?", "## Statistics",
                     "## Participants", "## Limitations and deviations from the paper"):

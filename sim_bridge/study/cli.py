@@ -25,7 +25,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kp-promp study", description=__doc__.splitlines()[0])
     parser.add_argument("-o", "--output", type=Path, required=True, help="folder for report.md, PNGs, results.json")
     parser.add_argument("--quick", action="store_true",
-                        help="2 participants per method, the models of 4 and of all demonstrations, tests test1 and "
+                        help="1 participant per method, the models of 4 and of all demonstrations, tests test1 and "
                              "handover (minutes instead of half an hour)")
     parser.add_argument("--seed", type=int, default=StudyConfig.seed,
                         help="study seed (participants, teaching, camera)")

@@ -3,7 +3,7 @@
 * Between subjects, :data:`METHODS` KP (key positions, learned by :func:`kp_promp.model.learn`
   within the paper's limits :data:`V_MAX` and :data:`A_MAX`) and FT (full trajectories, a ProMP
   learned by :func:`kp_promp.promp_baseline.learn_ft`), both with the covariance prior
-  :data:`REGULARIZATION`; 8 participants per method (:class:`StudyConfig`).
+  :data:`REGULARIZATION`; 8 participants per method (:class:`StudyConfig`; 1 in the quick run).
 * Each participant gives one demonstration at each of the 8 demonstration drill poses
   (``demo1..demo8``, which alternate the target box T1/T2 and 4 start configurations), in an
   order drawn for the participant (:mod:`sim_bridge.study.participants`), by kinesthetic
@@ -80,9 +80,11 @@ class StudyConfig:
 
     @classmethod
     def quick(cls, seed: int = 0, workers: int = 2) -> StudyConfig:
-        """2 participants per method, the models of 4 and of all demonstrations, one static test pose and
-        the handover: the whole pipeline in about a third of the CPU time of all three models."""
-        return cls(2, (TEST_SCENARIOS[0].name, HANDOVER), seed, workers, models=("4", "all"))
+        """1 participant per method, the models of 4 and of all demonstrations, one static test pose and
+        the handover: every step of the pipeline (teaching, learning, runs, scores, statistics, report and
+        figures) in about 3.5 CPU-minutes, where 2 participants per method took 6.4. With one value per
+        group the tests' p-values mean nothing (the report says so); the full study has 8 per method."""
+        return cls(1, (TEST_SCENARIOS[0].name, HANDOVER), seed, workers, models=("4", "all"))
 
 
 def derive_seed(study_seed: int, *keys: int) -> int:
