@@ -196,11 +196,17 @@ def commands_in_process(stream, perturb=lambda values: values) -> np.ndarray:
     return np.array(commands)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_rounding_travels_through_the_controller_less_than_the_command_tolerance(seed):
-    """What another CPU does to the states (4 ulps) moves no command by TORQUE_ROUNDING."""
+@pytest.fixture(scope="module")
+def exact_commands():
+    """The committed run's stream and its commands from the core, unperturbed (the same for every seed)."""
     stream, _ = recorded_control_run()
-    exact = commands_in_process(stream)
+    return stream, commands_in_process(stream)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_rounding_travels_through_the_controller_less_than_the_command_tolerance(exact_commands, seed):
+    """What another CPU does to the states (4 ulps) moves no command by TORQUE_ROUNDING."""
+    stream, exact = exact_commands
     rng = np.random.default_rng(seed)
     perturbed = commands_in_process(stream, lambda values: perturbed_by_ulps(values, 4, rng))
     assert exact.shape == perturbed.shape and len(exact) > 7000
