@@ -52,7 +52,7 @@ import pytest  # noqa: E402
 #: each worker takes a whole module (so a module-scoped fixture runs once) in this order, so that
 #: the long ones start at once and the short ones fill the end, instead of one long module running
 #: on alone at the end while the other worker idles. Seconds measured on a 2-core machine.
-LONG_MODULES = ("test_study.py",  # ~400 s: the quick study
+LONG_MODULES = ("test_study.py",  # ~280 s: the quick study (its pool of 2 shares the cores with the other worker)
                 "test_integration.py",  # ~230 s: the end-to-end demo
                 )
 

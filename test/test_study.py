@@ -148,8 +148,8 @@ def test_statistics_of_the_report():
     assert [low, high] == pytest.approx([reference.low, reference.high], rel=1e-12), "scipy's resamples"
 
 
-#: s: a guard against a hung study, not a budget. The quick study needs about 200 s alone on 2 cores,
-#: and over 600 s (the suite's default timeout) while another test worker and a busy process share them.
+#: s: a guard against a hung study, not a budget. The quick study needs about 3.5 CPU-minutes (some 2 minutes
+#: alone on 2 cores), and took over 450 s while other processes kept both cores busy.
 STUDY_HANG = 1800
 
 
