@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["ARM_JOINTS", "BASE_FRAME", "EE_FRAME", "FINGER_JOINTS", "JOINT_FRICTION", "JOINT_NAMES", "JOINT_PREFIXES",
            "FrankaNames", "PANDA_NAMES", "PandaLimits",
            "PandaModel", "READY_CONFIGURATION", "ROTOR_INERTIA", "TORQUE_LIMITS", "TORQUE_RATE_LIMIT",
-           "panda_description_dir", "panda_limits", "panda_urdf_path"]
+           "link_kinematics", "panda_description_dir", "panda_limits", "panda_urdf_path"]
 
 #: Joint-name prefixes of Franka's descriptions: the Panda (franka_ros, example-robot-data) and
 #: the FR3 (franka_ros2's default).
@@ -167,6 +167,8 @@ class PandaModel:
                  names: FrankaNames = PANDA_NAMES):
         import pinocchio as pin
         self._pin = pin
+        if not np.isfinite(finger_position):
+            raise ValueError(f"finger_position: must be a finite number, got {finger_position!r}")
         full = _full_model() if urdf is None else _model_from_urdf_text(urdf)
         missing = [name for name in names.joint_names if not full.existJointName(name)]
         if missing:
@@ -255,3 +257,91 @@ def _model_from_urdf_text(urdf: str):
         return pin.buildModelFromXML(urdf)
     except (RuntimeError, ValueError) as error:
         raise ValueError(f"the robot description is not a usable URDF: {str(error).splitlines()[0][:200]}") from None
+
+
+def link_kinematics(urdf: str | None = None):
+    """Forward kinematics of every link of the robot (arm, hand, fingers), as the tree tf publishes.
+
+    As ``robot_state_publisher`` lays it out: one transform per joint of the URDF, from its parent
+    link to its child link (the pose of the child link's frame in the parent link's frame). The
+    tree comes from the URDF's joints, the numbers from Pinocchio's forward kinematics of the full
+    model (fingers free): ``oMf[parent]^-1 oMf[child]`` of the links' frames. Chained from the root
+    (``panda_link0``) the transforms give each link's pose in the base, e.g. ``panda_hand_tcp`` as
+    :meth:`PandaModel.forward_kinematics` does.
+
+    Parameters
+    ----------
+    urdf : str, optional
+        The robot description as text (e.g. from ``/robot_description``); default the bundled Panda.
+
+    Returns
+    -------
+    joints : tuple of str
+        The moving joints (revolute, continuous, prismatic) in the URDF's order.
+    fixed : list of (parent, child, translation (3,), rotation (3, 3))
+        The fixed joints' transforms; they never change (``/tf_static``).
+    transforms : callable
+        ``transforms(positions)``, with ``positions`` a mapping joint name -> position (rad, m),
+        returns ``[(parent, child, translation, rotation), ...]`` for every moving joint in
+        ``positions`` (a mimic joint missing from it follows its joint), as robot_state_publisher
+        publishes only the joints a JointState names. ``ValueError`` for a non-finite position.
+    """
+    import xml.etree.ElementTree as ElementTree
+
+    import pinocchio as pin
+    text = panda_urdf_path().read_text(encoding="utf-8") if urdf is None else urdf
+    model = _full_model() if urdf is None else _model_from_urdf_text(urdf)
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as error:
+        raise ValueError(f"the robot description is not a usable URDF: {error}") from None
+    data = model.createData()
+    q0 = pin.neutral(model)
+    frame = {}
+
+    def frame_id(link: str) -> int:
+        if link not in frame:
+            if not model.existFrame(link, pin.FrameType.BODY):
+                raise ValueError(f"the robot description has no link {link!r}")
+            frame[link] = model.getFrameId(link, pin.FrameType.BODY)
+        return frame[link]
+
+    def relative(parent: str, child: str) -> tuple[str, str, NDArray, NDArray]:
+        placement = data.oMf[frame_id(parent)].actInv(data.oMf[frame_id(child)])
+        return parent, child, placement.translation.copy(), placement.rotation.copy()
+
+    fixed_joints, moving = [], []  # moving: (name, parent, child, q index, nq, mimic (joint, factor, offset))
+    for joint in root.findall("joint"):
+        kind, links = joint.get("type"), (joint.find("parent"), joint.find("child"))
+        if kind not in ("fixed", "revolute", "continuous", "prismatic") or any(e is None for e in links):
+            continue  # floating and planar joints carry no position of their own in a JointState
+        parent, child = (e.get("link") for e in links)
+        if kind == "fixed":
+            fixed_joints.append((parent, child))
+            continue
+        pin_joint = model.joints[model.getJointId(joint.get("name"))]
+        mimic = joint.find("mimic")
+        mimic = None if mimic is None else (mimic.get("joint"), float(mimic.get("multiplier", 1.0)),
+                                            float(mimic.get("offset", 0.0)))
+        moving.append((joint.get("name"), parent, child, pin_joint.idx_q, pin_joint.nq, mimic))
+    pin.framesForwardKinematics(model, data, q0)
+    fixed = [relative(parent, child) for parent, child in fixed_joints]
+
+    def transforms(positions) -> list[tuple[str, str, NDArray, NDArray]]:
+        q = q0.copy()
+        present = []
+        for name, parent, child, index, nq, mimic in moving:
+            if name in positions:
+                value = float(positions[name])
+            elif mimic is not None and mimic[0] in positions:
+                value = mimic[1] * float(positions[mimic[0]]) + mimic[2]
+            else:
+                continue
+            if not np.isfinite(value):
+                raise ValueError(f"joint {name}: non-finite position {value!r}")
+            q[index:index + nq] = (np.cos(value), np.sin(value)) if nq == 2 else value  # continuous: cos, sin
+            present.append((parent, child))
+        pin.framesForwardKinematics(model, data, q)
+        return [relative(parent, child) for parent, child in present]
+
+    return tuple(m[0] for m in moving), fixed, transforms

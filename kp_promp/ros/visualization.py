@@ -1,0 +1,734 @@
+"""Derived channels: what Foxglove needs to draw the robot, the objects and the skill, from what we record.
+
+Every bag the package records, and the live view (:mod:`kp_promp.ros.viewer`), also carry these
+channels, derived from the recorded messages as they arrive (:class:`DerivedChannels`), as ROS 2
+messages of their standard types with ``ros2msg`` schemas:
+
+- ``/tf`` (tf2_msgs/msg/TFMessage; tf2's QoS: reliable, volatile, keep last 100): from
+  ``/joint_states`` every moving joint of the arm and the fingers (Pinocchio's forward kinematics,
+  :func:`kp_promp.robot.link_kinematics`), every ``tf_divider``-th joint state of a new stamp; from
+  ``/<frame>/pose`` (``/drill/pose``) the frame in ``panda_link0``.
+- ``/tf_static`` (TFMessage, latched: reliable, transient local, keep last 1): the URDF's fixed joints.
+- ``/robot_description`` (std_msgs/msg/String, latched): the URDF (:func:`robot_description`).
+- ``/kp_viz/scene`` (visualization_msgs/msg/MarkerArray, latched): the table, the boxes T1 and T2 (in
+  ``panda_link0``) and the drill's parts (in the ``drill`` frame, frame-locked).
+- ``/kp_viz/model`` (MarkerArray, latched): from ``/kp_learner/model`` and the frames' poses, the
+  key positions (coloured by gripper state, numbered), their 2-sigma ellipsoids, the mean path and
+  its 2-sigma tube (:meth:`kp_promp.model.KPModel.predict`, ``trajectory_distribution``).
+- ``/kp_viz/key_positions`` (MarkerArray, latched): from ``/kp_recorder/key_positions``, numbered
+  spheres of the demonstration being taught.
+- ``/kp_viz/tracking_error`` (geometry_msgs/msg/Vector3Stamped, reliable, keep last 10): from
+  ``/kp_controller/reference`` and the joint state of the same stamp, TCP minus reference (m).
+
+Stamps: every derived message carries its source's header stamp (the static ones, and the model's
+markers, the latest source stamp seen); its log time is its source's log time. With the demo's
+recorders on ``use_sim_time`` both are sim time. The static channels are written again every
+``static_period`` of log time, so that a reader seeking into a long bag finds them.
+
+Serialization: ``tf2_msgs`` has no Python wheel on PyPI, so every derived message is built and
+serialized to CDR with the maintained ``rosbags`` type store for ROS 2 Jazzy (one serializer for
+all of them; it is also several times faster than rclpy's for the tube's thousands of points).
+Recorded messages are read with rclpy's own type support (what the middleware wrote). The
+schemas are the ros2msg texts rosbag2 writes (:func:`kp_promp.ros.bag.checked_definition`: the
+installed interface files, else the committed ``msg_schemas/`` texts, which hold
+``tf2_msgs/msg/TFMessage``), the type hashes REP-2011's, computed by ``rosbags``.
+
+Meshes (a decision): ``package://`` URIs need a ROS package path Foxglove does not have offline.
+``/robot_description`` therefore names the example-robot-data meshes by ``file://`` paths of this
+install (``meshes="file"``, the default: Foxglove's desktop app draws the real Panda from a bag on
+this machine, and the live viewer also serves those files as assets), or, for a bag to be opened
+elsewhere or in a browser, replaces every mesh by the bounding box of the link's collision mesh
+(``meshes="box"``: coarse, but it draws anywhere); ``meshes="package"`` keeps the URDF as it is.
+
+Sinks: :class:`DerivedChannels` writes to a :class:`BagWriter` (wrapped in :class:`BagSink`) or to
+anything with ``add(topic, type_name, qos, type_hash)`` and ``write(topic, data, log_time)`` (the
+viewer's Foxglove channels). A topic the writer records already (a robot_state_publisher's /tf, say)
+is not derived: the recorded one wins, with one warning. Bad input is warned about (throttled) and
+never raises.
+
+In the recorder::
+
+    derived = DerivedChannels(writer, logger=node.get_logger())
+    ...
+    derived.on_message(topic, cdr_bytes, log_time)     # for every message written
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+import time
+import xml.etree.ElementTree as ElementTree
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+
+from kp_promp import quaternion as quat
+from kp_promp.model import KPModel
+from kp_promp.robot import BASE_FRAME, PandaModel, link_kinematics, panda_description_dir, panda_urdf_path
+from kp_promp.ros.bag import BagWriter, message_class
+from kp_promp.ros.common import LATCHED, RELIABLE
+from kp_promp.transforms import Pose
+
+__all__ = ["BagSink", "DERIVED_TOPICS", "DerivedChannels", "SCENE_BOXES", "SceneBox", "robot_description",
+           "serialize", "sigma_tube", "typestore"]
+
+TF, TF_STATIC, ROBOT_DESCRIPTION = "/tf", "/tf_static", "/robot_description"
+SCENE, MODEL, KEY_POSITIONS, TRACKING_ERROR = "/kp_viz/scene", "/kp_viz/model", "/kp_viz/key_positions", \
+    "/kp_viz/tracking_error"
+#: Every topic :class:`DerivedChannels` writes (a recorder does not record these from the graph).
+DERIVED_TOPICS = frozenset({TF, TF_STATIC, ROBOT_DESCRIPTION, SCENE, MODEL, KEY_POSITIONS, TRACKING_ERROR})
+
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+STRING = "std_msgs/msg/String"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+
+#: tf2_ros's DynamicBroadcasterQoS. Static tf, the description and the markers are latched as tf2_ros's
+#: StaticBroadcasterQoS and robot_state_publisher's description are (reliable, transient local, keep last 1).
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS, EVENT_QOS = LATCHED, RELIABLE
+
+# the Marker constants of visualization_msgs/msg/Marker
+CUBE, SPHERE, LINE_STRIP, TEXT, TRIANGLE_LIST = 1, 2, 4, 9, 11
+DELETEALL = 3
+OPEN_COLOR, CLOSED_COLOR = (0.20, 0.75, 0.30, 1.0), (0.85, 0.20, 0.20, 1.0)
+
+
+# -- the scene ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SceneBox:
+    """A box of the scene: ``center`` and ``half_size`` (m) in ``frame``, an RGBA colour."""
+
+    ns: str
+    name: str
+    frame: str
+    center: tuple[float, float, float]
+    half_size: tuple[float, float, float]
+    color: tuple[float, float, float, float]
+
+
+def _box_walls(name: str, center: tuple[float, float], color: tuple[float, ...], inner_half: float = 0.12,
+               wall_height: float = 0.08, wall_thickness: float = 0.008,
+               floor_thickness: float = 0.005) -> list[SceneBox]:
+    outer, half_t, half_h = inner_half + wall_thickness, wall_thickness / 2, wall_height / 2
+    x, y = center
+    parts = {"x+": ((half_t, outer, half_h), (inner_half + half_t, 0.0, half_h)),
+             "x-": ((half_t, outer, half_h), (-inner_half - half_t, 0.0, half_h)),
+             "y+": ((outer, half_t, half_h), (0.0, inner_half + half_t, half_h)),
+             "y-": ((outer, half_t, half_h), (0.0, -inner_half - half_t, half_h)),
+             "floor": ((inner_half, inner_half, floor_thickness / 2), (0.0, 0.0, floor_thickness / 2))}
+    return [SceneBox("boxes", f"box_{name}_{part}", BASE_FRAME, (x + dx, y + dy, dz), size, tuple(color))
+            for part, (size, (dx, dy, dz)) in parts.items()]
+
+
+_DRILL_COLOR, _DRILL_DARK = (0.85, 0.45, 0.08, 1.0), (0.1, 0.1, 0.1, 1.0)
+#: The objects as sim_bridge builds them (sim_bridge/scenarios.py, sim_bridge/model.py): the table top,
+#: the boxes T1 and T2, the drill's four parts in the drill frame (the pusher, driven by the sim's
+#: script, publishes no pose and is not drawn). kp_promp.ros may not import the sim, so the numbers are
+#: repeated here; test/test_visualization.py checks them against the sim's MuJoCo model.
+SCENE_BOXES: tuple[SceneBox, ...] = (
+    SceneBox("table", "table", BASE_FRAME, (0.35, 0.0, -0.02), (0.65, 0.85, 0.02), (0.72, 0.58, 0.42, 1.0)),
+    *_box_walls("T1", (0.30, 0.45), (0.25, 0.45, 0.75, 1.0)),
+    *_box_walls("T2", (0.60, 0.40), (0.30, 0.62, 0.38, 1.0)),
+    SceneBox("drill", "drill_base", "drill", (0.0, 0.0, 0.020), (0.045, 0.035, 0.020), _DRILL_DARK),
+    SceneBox("drill", "drill_handle", "drill", (0.0, 0.0, 0.090), (0.020, 0.017, 0.050), _DRILL_COLOR),
+    SceneBox("drill", "drill_barrel", "drill", (0.040, 0.0, 0.170), (0.090, 0.025, 0.030), _DRILL_COLOR),
+    SceneBox("drill", "drill_chuck", "drill", (0.145, 0.0, 0.170), (0.015, 0.012, 0.012), (0.25, 0.25, 0.25, 1.0)),
+)
+
+
+# -- messages (rosbags' type store) ---------------------------------------------------------
+
+@lru_cache(maxsize=1)
+def typestore():
+    """The ``rosbags`` type store of ROS 2 Jazzy (message classes, CDR, REP-2011 hashes)."""
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+@lru_cache(maxsize=None)
+def type_hash(type_name: str) -> str:
+    """REP-2011 ``RIHS01_...`` hash of a type (rosbags computes it from the type's description)."""
+    return typestore().hash_rihs01(type_name)
+
+
+def serialize(message: Any, type_name: str) -> bytes:
+    """CDR bytes (little endian, with the encapsulation header) of a rosbags message."""
+    return bytes(typestore().serialize_cdr(message, type_name))
+
+
+def _types():
+    return typestore().types
+
+
+def _time(ns: int):
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return _types()["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+
+
+def _header(ns: int, frame: str):
+    return _types()["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame)
+
+
+def _point(xyz: Iterable[float]):
+    x, y, z = (float(v) for v in xyz)
+    return _types()["geometry_msgs/msg/Point"](x=x, y=y, z=z)
+
+
+def _quaternion(xyzw: Iterable[float]):
+    x, y, z, w = (float(v) for v in xyzw)
+    return _types()["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
+
+
+def _vector3(xyz: Iterable[float]):
+    x, y, z = (float(v) for v in xyz)
+    return _types()["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)
+
+
+def _quaternion_of(rotation: ArrayLike) -> NDArray:
+    """A quaternion (x, y, z, w) as it is, or of a rotation matrix (Pinocchio's, a few us)."""
+    rotation = np.asarray(rotation, dtype=float)
+    if rotation.shape != (3, 3):
+        return rotation
+    import pinocchio as pin
+    return pin.Quaternion(rotation).coeffs()
+
+
+_TF_TEMPLATES: dict[tuple[tuple[str, str], ...], Any] = {}  # frame pairs -> a TFMessage to fill in
+
+
+def _tf_template(pairs: tuple[tuple[str, str], ...]) -> Any:
+    """A TFMessage of these (parent, child) pairs, made once and filled in for each message.
+
+    Building the rosbags message objects costs several times their serialization; the arm's pairs
+    never change, so one message is kept per set of pairs and its numbers overwritten.
+    """
+    message = _TF_TEMPLATES.get(pairs)
+    if message is None:
+        types = _types()
+        stamped, transform = types["geometry_msgs/msg/TransformStamped"], types["geometry_msgs/msg/Transform"]
+        messages = [stamped(header=_header(0, parent), child_frame_id=child,
+                            transform=transform(translation=_vector3((0, 0, 0)), rotation=_quaternion((0, 0, 0, 1))))
+                    for parent, child in pairs]
+        message = types[TF_MESSAGE](transforms=messages)
+        if len(_TF_TEMPLATES) < 64:
+            _TF_TEMPLATES[pairs] = message
+    return message
+
+
+def _tf_message(transforms: Sequence[tuple[str, str, NDArray, NDArray]], ns: int) -> bytes:
+    """TFMessage of ``(parent, child, translation (3,), quaternion (4,) or rotation (3, 3))``, all stamped ``ns``."""
+    rotations = [_quaternion_of(r) for *_, r in transforms]
+    message = _tf_template(tuple((parent, child) for parent, child, *_ in transforms))
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    for stamped, (_, _, translation, _), q in zip(message.transforms, transforms, rotations):
+        stamped.header.stamp.sec, stamped.header.stamp.nanosec = sec, nanosec
+        t, r = stamped.transform.translation, stamped.transform.rotation
+        t.x, t.y, t.z = (float(v) for v in translation)
+        r.x, r.y, r.z, r.w = (float(v) for v in q)
+    return serialize(message, TF_MESSAGE)
+
+
+def _marker(ns: str, marker_id: int, kind: int, frame: str, stamp: int, *, position=(0.0, 0.0, 0.0),
+            orientation=(0.0, 0.0, 0.0, 1.0), scale=(1.0, 1.0, 1.0), color=(1.0, 1.0, 1.0, 1.0),
+            points: NDArray | None = None, text: str = "", frame_locked: bool = False, action: int = 0):
+    types = _types()
+    r, g, b, a = (float(c) for c in color)
+    point = types["geometry_msgs/msg/Point"]
+    empty = np.zeros(0, dtype=np.uint8)
+    return types["visualization_msgs/msg/Marker"](
+        header=_header(stamp, frame), ns=ns, id=marker_id, type=kind, action=action,
+        pose=types["geometry_msgs/msg/Pose"](position=_point(position), orientation=_quaternion(orientation)),
+        scale=_vector3(scale), color=types["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a),
+        lifetime=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=frame_locked,
+        points=[] if points is None else [point(x=x, y=y, z=z) for x, y, z in np.asarray(points, float).tolist()],
+        colors=[], texture_resource="",
+        texture=types["sensor_msgs/msg/CompressedImage"](header=_header(0, ""), format="", data=empty),
+        uv_coordinates=[], text=text, mesh_resource="",
+        mesh_file=types["visualization_msgs/msg/MeshFile"](filename="", data=empty),
+        mesh_use_embedded_materials=False)
+
+
+def _marker_array(markers: Sequence[Any], stamp: int, frame: str = BASE_FRAME) -> bytes:
+    """A MarkerArray that first deletes every earlier marker of the topic (DELETEALL), then adds ``markers``."""
+    clear = _marker("", 0, CUBE, frame, stamp, action=DELETEALL)
+    return serialize(_types()[MARKER_ARRAY](markers=[clear, *markers]), MARKER_ARRAY)
+
+
+def _string(text: str) -> bytes:
+    return serialize(_types()[STRING](data=text), STRING)
+
+
+# -- geometry -------------------------------------------------------------------------------
+
+def _ellipsoid(covariance: NDArray, sigmas: float) -> tuple[NDArray, NDArray]:
+    """Diameters (3,) and orientation (quaternion) of the ``sigmas`` ellipsoid of a 3x3 covariance."""
+    values, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
+    if np.linalg.det(vectors) < 0:
+        vectors[:, 2] = -vectors[:, 2]
+    return 2.0 * sigmas * np.sqrt(np.clip(values, 0.0, None)), quat.from_matrix(vectors)
+
+
+def sigma_tube(mean: ArrayLike, covariance: ArrayLike, sigmas: float = 2.0, sides: int = 12) -> NDArray:
+    """Triangles (K, 3) of the ``sigmas`` tube around a path: the covariance's ellipse across the path.
+
+    At each sample the ring is ``mean + sigmas * B S u(theta)`` with ``B`` (3, 2) an orthonormal
+    basis of the plane normal to the path (carried along the path by parallel transport, so the
+    tube does not twist), ``S`` the square root of ``B^T Sigma B`` (the marginal covariance in that
+    plane) and ``u`` the unit circle. Where the path rests the last direction of travel is kept.
+    Consecutive rings are joined by two triangles per side: ``6 sides (T - 1)`` vertices.
+    """
+    mean = np.asarray(mean, dtype=float)
+    covariance = np.asarray(covariance, dtype=float)
+    steps = np.diff(mean, axis=0)
+    lengths = np.linalg.norm(steps, axis=1)
+    moving = lengths > 1e-9
+    tangent = np.tile([0.0, 0.0, 1.0], (len(mean), 1))
+    if moving.any():
+        # the direction of the next step that moves (the last one for the end): rests keep a direction
+        index = np.where(moving, np.arange(len(steps)), len(steps))
+        index = np.minimum.accumulate(index[::-1])[::-1]
+        index = np.where(index == len(steps), np.flatnonzero(moving)[-1], index)
+        tangent[:-1] = steps[index] / lengths[index][:, None]
+        tangent[-1] = tangent[-2]
+    theta = np.linspace(0.0, 2.0 * np.pi, sides, endpoint=False)
+    circle = np.stack([np.cos(theta), np.sin(theta)])  # (2, sides)
+    normal = np.cross(tangent[0], [0.0, 0.0, 1.0])
+    if np.linalg.norm(normal) < 1e-6:
+        normal = np.cross(tangent[0], [1.0, 0.0, 0.0])
+    rings = np.empty((len(mean), sides, 3))
+    for k, t in enumerate(tangent):
+        normal = normal - (normal @ t) * t
+        normal /= np.linalg.norm(normal)
+        basis = np.stack([normal, np.cross(t, normal)], axis=1)  # (3, 2)
+        values, vectors = np.linalg.eigh(basis.T @ covariance[k] @ basis)
+        root = vectors @ np.diag(np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
+        rings[k] = mean[k] + sigmas * (basis @ root @ circle).T
+    a, b = rings[:-1], np.roll(rings[:-1], -1, axis=1)
+    c, d = rings[1:], np.roll(rings[1:], -1, axis=1)
+    return np.stack([a, b, d, a, d, c], axis=2).reshape(-1, 3)
+
+
+# -- the robot description -------------------------------------------------------------------
+
+_PACKAGE_URI = re.compile(r"package://example-robot-data/")
+
+
+def _stl_bounds(path: Path) -> tuple[NDArray, NDArray]:
+    """Minimum and maximum corner of a binary STL's vertices."""
+    data = path.read_bytes()
+    count = struct.unpack_from("<I", data, 80)[0]
+    triangles = np.frombuffer(data, dtype=np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)),
+                                                    ("attribute", "<u2")]), count=count, offset=84)
+    vertices = triangles["vertices"].reshape(-1, 3).astype(float)
+    return vertices.min(axis=0), vertices.max(axis=0)
+
+
+def _rpy_matrix(rpy: Sequence[float]) -> NDArray:
+    r, p, y = rpy
+    rx = np.array([[1, 0, 0], [0, math.cos(r), -math.sin(r)], [0, math.sin(r), math.cos(r)]])
+    ry = np.array([[math.cos(p), 0, math.sin(p)], [0, 1, 0], [-math.sin(p), 0, math.cos(p)]])
+    rz = np.array([[math.cos(y), -math.sin(y), 0], [math.sin(y), math.cos(y), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def _meshes_as_boxes(text: str, share: Path) -> str:
+    """Every mesh of the URDF replaced by the bounding box of the link's collision mesh (STL)."""
+    root = ElementTree.fromstring(text)
+    for element in root.iter():
+        geometry = element.find("geometry")
+        mesh = None if geometry is None else geometry.find("mesh")
+        if mesh is None:
+            continue
+        uri = _PACKAGE_URI.sub("", mesh.get("filename", ""))
+        stl = (share / uri).with_suffix(".stl")
+        stl = stl.parents[1] / "collision" / stl.name
+        low, high = _stl_bounds(stl)
+        scale = np.array([float(v) for v in mesh.get("scale", "1 1 1").split()])
+        origin = element.find("origin")
+        if origin is None:
+            origin = ElementTree.SubElement(element, "origin")
+        xyz = np.array([float(v) for v in origin.get("xyz", "0 0 0").split()])
+        rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
+        center = xyz + _rpy_matrix(rpy) @ (scale * (low + high) / 2)
+        origin.set("xyz", " ".join(f"{v:.6g}" for v in center))
+        origin.set("rpy", " ".join(f"{v:.17g}" for v in rpy))
+        geometry.remove(mesh)
+        ElementTree.SubElement(geometry, "box", size=" ".join(f"{v:.6g}" for v in np.abs(scale) * (high - low)))
+    return ElementTree.tostring(root, encoding="unicode")
+
+
+def robot_description(meshes: str = "file", urdf: str | None = None) -> str:
+    """The robot's URDF as ``/robot_description`` carries it, with meshes Foxglove can load offline.
+
+    Parameters
+    ----------
+    meshes : {"file", "box", "package"}
+        ``file``: the example-robot-data ``package://`` URIs become ``file://`` paths of this
+        install; ``box``: every mesh becomes the bounding box of the link's collision mesh (draws
+        without any file); ``package``: unchanged.
+    urdf : str, optional
+        A URDF text; default the bundled Panda's.
+    """
+    if meshes not in ("file", "box", "package"):
+        raise ValueError(f"meshes must be file, box or package, not {meshes!r}")
+    text = panda_urdf_path().read_text(encoding="utf-8") if urdf is None else urdf
+    share = panda_description_dir().parents[1]  # .../share/example-robot-data: the package's folder
+    if meshes == "file":
+        return _PACKAGE_URI.sub(lambda _: share.as_uri() + "/", text)
+    if meshes == "box":
+        return _meshes_as_boxes(text, share)
+    return text
+
+
+def mesh_file(uri: str) -> Path | None:
+    """The file of a mesh URI of the description (``file://`` or ``package://example-robot-data/``), if any.
+
+    Only files under the Panda description's folder are served (the viewer's asset handler).
+    """
+    share = panda_description_dir().parents[1]
+    if uri.startswith("package://example-robot-data/"):
+        path = share / uri[len("package://example-robot-data/"):]
+    elif uri.startswith("file://"):
+        from urllib.parse import unquote, urlparse
+        path = Path(unquote(urlparse(uri).path))
+    else:
+        return None
+    try:
+        path = path.resolve(strict=True)
+    except OSError:
+        return None
+    allowed = panda_description_dir().resolve()
+    return path if path.is_file() and allowed in path.parents else None
+
+
+# -- sinks ----------------------------------------------------------------------------------
+
+class BagSink:
+    """Derived channels into a :class:`~kp_promp.ros.bag.BagWriter` (the channels of a bag)."""
+
+    def __init__(self, writer: BagWriter):
+        self.writer = writer
+
+    def has(self, topic: str) -> bool:
+        return topic in self.writer.topics
+
+    def add(self, topic: str, type_name: str, qos: QoSProfile, topic_type_hash: str) -> None:
+        self.writer.add_topic(topic, type_name, [qos], topic_type_hash)
+
+    def write(self, topic: str, data: bytes, log_time: int) -> None:
+        self.writer.write(topic, data, log_time)
+
+
+class _Throttle:
+    """Warnings of one kind at most once per ``period`` s (steady clock)."""
+
+    def __init__(self, logger: Any, period: float = 5.0):
+        self.logger, self.period = logger, period
+        self._last: dict[str, float] = {}
+
+    def warn(self, kind: str, message: str) -> None:
+        now = time.monotonic()
+        if self.logger is not None and now - self._last.get(kind, -math.inf) >= self.period:
+            self._last[kind] = now
+            self.logger.warning(message)
+
+
+# -- the derived channels ---------------------------------------------------------------------
+
+_CDR_LE = b"\x00\x01"
+
+
+def _stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def _peek_stamp(data: bytes) -> int | None:
+    """The header stamp of a CDR message whose first field is a std_msgs/Header (little endian)."""
+    if len(data) < 12 or data[:2] != _CDR_LE:
+        return None
+    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+class DerivedChannels:
+    """Derive the channels of the module docstring from the messages of a bag (or a live view).
+
+    Not thread-safe: feed it from one thread (the recorder's and the viewer's executor).
+
+    Parameters
+    ----------
+    sink : BagWriter or sink
+        Where the derived messages go: a :class:`BagWriter` (wrapped in :class:`BagSink`) or an
+        object with ``has``, ``add`` and ``write`` as :class:`BagSink`'s.
+    logger : object with ``warning``, optional
+        Where bad input and skipped topics are reported (rclpy or ``logging``), throttled.
+    tf_divider : int
+        ``/tf`` of the arm every n-th joint state of a new stamp (1: at the joint-state rate;
+        10: 100 Hz of the 1 kHz sim, as the controller's reference).
+    frames : sequence of str
+        Task frames whose ``/<frame>/pose`` becomes the transform ``panda_link0`` -> ``<frame>``.
+    meshes : {"file", "box", "package"}
+        Mesh URIs of ``/robot_description`` (:func:`robot_description`).
+    static_period : float
+        Seconds of log time after which the static channels are written again (0: once).
+    model_period, model_distance, model_angle : float
+        The model's markers follow the frames' poses: recomputed when a frame moved more than
+        ``model_distance`` (m) or ``model_angle`` (rad), at most every ``model_period`` s of log
+        time, and frozen while the controller holds the object (``gripper`` ``close`` until the
+        next ``started``).
+    path_samples, tube_sides : int
+        Resolution of the mean path and of the 2-sigma tube.
+    """
+
+    JOINT_STATES, MODEL_TOPIC = "/joint_states", "/kp_learner/model"
+    KEYS_TOPIC, REFERENCE_TOPIC, EVENTS_TOPIC = ("/kp_recorder/key_positions", "/kp_controller/reference",
+                                                 "/kp_controller/events")
+    TOPICS = DERIVED_TOPICS
+
+    def __init__(self, sink: Any, *, logger: Any = None, tf_divider: int = 10, frames: Sequence[str] = ("drill",),
+                 meshes: str = "file", static_period: float = 10.0, model_period: float = 0.5,
+                 model_distance: float = 0.01, model_angle: float = 0.05, path_samples: int = 60,
+                 tube_sides: int = 12):
+        if tf_divider < 1:
+            raise ValueError(f"tf_divider must be >= 1, got {tf_divider}")
+        self.sink = BagSink(sink) if isinstance(sink, BagWriter) else sink
+        self._log = _Throttle(logger)
+        self.tf_divider = int(tf_divider)
+        self.frames = tuple(frames)
+        self._pose_topics = {f"/{frame}/pose": frame for frame in self.frames}
+        self.description = robot_description(meshes)
+        self._joints, self._fixed, self._transforms = link_kinematics()
+        self._robot: PandaModel | None = None
+        self.static_period = float(static_period)
+        self.model_period, self.model_distance, self.model_angle = model_period, model_distance, model_angle
+        self.path_samples, self.tube_sides = int(path_samples), int(tube_sides)
+        self._added: dict[str, bool] = {}  # topic -> derived (False: the sink records it already)
+        self._static_written: int | None = None  # log time of the last static channels
+        self._stamp: int | None = None  # the latest source header stamp
+        self._joint_count = 0
+        self._last_joint_stamp: int | None = None
+        self._recent_states: dict[int, Any] = {}  # stamp -> joint state (bytes or message), the last 64
+        self._poses: dict[str, Pose] = {}
+        self._model: KPModel | None = None
+        self._model_poses: dict[str, Pose] | None = None  # the poses the model markers were computed for
+        self._model_time: int | None = None
+        self._model_dirty = False
+        self._holding = False
+
+    # -- output ------------------------------------------------------------------------------
+
+    def _ready(self, topic: str, type_name: str, qos: QoSProfile) -> bool:
+        """Add the topic on first use; False when the sink records it from elsewhere already."""
+        derived = self._added.get(topic)
+        if derived is None:
+            derived = not self.sink.has(topic)
+            if derived:
+                self.sink.add(topic, type_name, qos, type_hash(type_name))
+            elif self._log.logger is not None:
+                self._log.logger.warning(f"{topic} is recorded from the graph: not deriving it")
+            self._added[topic] = derived
+        return derived
+
+    def _write(self, topic: str, type_name: str, qos: QoSProfile, build, log_time: int) -> None:
+        if self._ready(topic, type_name, qos):
+            self.sink.write(topic, build(), log_time)
+
+    def write_static(self, log_time: int) -> None:
+        """Write the static channels (description, fixed joints, scene) now; on_message does at the first message."""
+        stamp = log_time if self._stamp is None else self._stamp
+        self._write(ROBOT_DESCRIPTION, STRING, LATCHED_QOS, lambda: _string(self.description), log_time)
+        self._write(TF_STATIC, TF_MESSAGE, LATCHED_QOS, lambda: _tf_message(self._fixed, stamp), log_time)
+        self._write(SCENE, MARKER_ARRAY, LATCHED_QOS, lambda: self._scene_markers(stamp), log_time)
+        self._static_written = log_time
+
+    def _scene_markers(self, stamp: int) -> bytes:
+        markers = [_marker(box.ns, k, CUBE, box.frame, stamp, position=box.center,
+                           scale=tuple(2 * h for h in box.half_size), color=box.color,
+                           frame_locked=box.frame != BASE_FRAME)
+                   for k, box in enumerate(SCENE_BOXES)]
+        return _marker_array(markers, stamp)
+
+    # -- input -------------------------------------------------------------------------------
+
+    def on_message(self, topic: str, message: Any, log_time: int) -> None:
+        """Take one recorded message (CDR bytes or a ROS message) with its log time (ns).
+
+        Writes what it derives at once, with the same log time. Never raises for bad input.
+        """
+        try:
+            self._on_message(topic, message, int(log_time))
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError, AssertionError, struct.error) as error:
+            self._log.warn(topic, f"derived channels: ignored a message on {topic}: {type(error).__name__}: {error}")
+
+    def _decode(self, message: Any, type_name: str) -> Any:
+        """A recorded message from its CDR bytes, by rclpy (the wire's own type support: it reads what
+        rmw_fastrtps writes, e.g. the padding after an empty sequence of doubles, which rosbags refuses)."""
+        if isinstance(message, (bytes, bytearray, memoryview)):
+            try:
+                return deserialize_message(bytes(message), message_class(type_name))
+            except RuntimeError as error:  # rclpy's RMWError
+                raise ValueError(f"not a {type_name}: {str(error).split(',')[0]}") from None
+        return message
+
+    def _on_message(self, topic: str, message: Any, log_time: int) -> None:
+        if self._static_written is None or (self.static_period > 0
+                                            and log_time - self._static_written >= self.static_period * 1e9):
+            self.write_static(log_time)
+        if topic == self.JOINT_STATES:
+            self._on_joint_state(message, log_time)
+        elif topic in self._pose_topics:
+            self._on_pose(self._pose_topics[topic], self._decode(message, "geometry_msgs/msg/PoseStamped"), log_time)
+        elif topic == self.MODEL_TOPIC:
+            self._on_model(self._decode(message, STRING).data, log_time)
+        elif topic == self.KEYS_TOPIC:
+            self._on_keys(self._decode(message, "geometry_msgs/msg/PoseArray"), log_time)
+        elif topic == self.REFERENCE_TOPIC:
+            self._on_reference(self._decode(message, "geometry_msgs/msg/PoseStamped"), log_time)
+        elif topic == self.EVENTS_TOPIC:
+            self._on_event(self._decode(message, STRING).data, log_time)
+
+    def _on_joint_state(self, message: Any, log_time: int) -> None:
+        raw = isinstance(message, (bytes, bytearray, memoryview))
+        stamp = _peek_stamp(bytes(message)) if raw else None
+        if stamp is None:
+            message = self._decode(message, "sensor_msgs/msg/JointState")
+            stamp = _stamp_ns(message.header)
+        self._stamp = stamp if self._stamp is None else max(self._stamp, stamp)
+        if stamp == self._last_joint_stamp:
+            return  # a republished state (a waiting lockstep sim): nothing moved
+        self._last_joint_stamp = stamp
+        self._recent_states[stamp] = bytes(message) if raw else message
+        if len(self._recent_states) > 64:
+            del self._recent_states[next(iter(self._recent_states))]
+        self._joint_count += 1
+        if (self._joint_count - 1) % self.tf_divider:
+            return
+        positions = self._positions(self._decode(message, "sensor_msgs/msg/JointState"))
+        self._write(TF, TF_MESSAGE, TF_QOS, lambda: _tf_message(self._transforms(positions), stamp), log_time)
+
+    @staticmethod
+    def _positions(message: Any) -> dict[str, float]:
+        names, positions = list(message.name), list(message.position)
+        if len(names) != len(positions):
+            raise ValueError(f"joint state: {len(names)} names but {len(positions)} positions")
+        return dict(zip(names, positions))
+
+    def _on_pose(self, frame: str, message: Any, log_time: int) -> None:
+        stamp = _stamp_ns(message.header)
+        self._stamp = stamp if self._stamp is None else max(self._stamp, stamp)
+        p, o = message.pose.position, message.pose.orientation
+        pose = Pose.create([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], f"/{frame}/pose")
+        parent = message.header.frame_id or BASE_FRAME
+        self._write(TF, TF_MESSAGE, TF_QOS, lambda: _tf_message([(parent, frame, pose.position, pose.orientation)],
+                                                                stamp), log_time)
+        if parent == BASE_FRAME:
+            self._poses[frame] = pose
+            self._update_model(log_time)
+
+    def _on_model(self, text: str, log_time: int) -> None:
+        self._model = KPModel.from_json(text, self.MODEL_TOPIC)
+        self._model_dirty = True
+        self._update_model(log_time)
+
+    def _on_event(self, text: str, log_time: int) -> None:
+        event = json.loads(text)
+        if not isinstance(event, dict):
+            return
+        if event.get("event") == "gripper" and event.get("action") == "close":
+            self._holding = True
+        elif event.get("event") == "started":
+            self._holding = False
+            self._update_model(log_time)
+
+    def _moved(self) -> bool:
+        if self._model_poses is None:
+            return True
+        for frame, pose in self._poses.items():
+            before = self._model_poses.get(frame)
+            if before is None:
+                return True
+            angle = 2.0 * math.acos(min(1.0, abs(float(np.dot(pose.orientation, before.orientation)))))
+            if np.linalg.norm(pose.position - before.position) > self.model_distance or angle > self.model_angle:
+                return True
+        return False
+
+    def _update_model(self, log_time: int) -> None:
+        model = self._model
+        if model is None or (self._holding and not self._model_dirty):
+            return
+        if not self._model_dirty:
+            if self._model_time is not None and log_time - self._model_time < self.model_period * 1e9:
+                return
+            if not self._moved():
+                return
+        if any(f != "base" and f not in self._poses for f in model.frames):
+            return  # the markers wait for a pose of every frame of the model
+        if model.context_dim:
+            self._log.warn("model_context", "derived channels: the model needs a context: no model markers")
+            self._model_dirty = False
+            return
+        poses = {f: self._poses[f] for f in model.frames if f != "base"}
+        stamp = log_time if self._stamp is None else self._stamp
+        self._write(MODEL, MARKER_ARRAY, LATCHED_QOS, lambda: self._model_markers(model, poses, stamp), log_time)
+        self._model_poses, self._model_time, self._model_dirty = dict(self._poses), log_time, False
+
+    def _model_markers(self, model: KPModel, poses: Mapping[str, Pose], stamp: int) -> bytes:
+        prediction = model.predict(poses)
+        t = np.linspace(0.0, model.timing.total, self.path_samples)
+        mean, covariance = model.trajectory_distribution(t, poses)
+        markers = [_marker("mean_path", 0, LINE_STRIP, BASE_FRAME, stamp, scale=(0.004, 0, 0),
+                           color=(0.1, 0.35, 0.95, 1.0), points=mean),
+                   _marker("tube_2sigma", 0, TRIANGLE_LIST, BASE_FRAME, stamp, color=(0.2, 0.5, 1.0, 0.25),
+                           points=sigma_tube(mean, covariance, 2.0, self.tube_sides))]
+        for n, key in enumerate(prediction["key_positions"]):
+            color = CLOSED_COLOR if key["gripper"] == "closed" else OPEN_COLOR
+            diameters, orientation = _ellipsoid(np.asarray(key["position_covariance"]), 2.0)
+            markers += [
+                _marker("key_positions", n, SPHERE, BASE_FRAME, stamp, position=key["position"],
+                        scale=(0.02, 0.02, 0.02), color=color),
+                _marker("key_ellipsoids_2sigma", n, SPHERE, BASE_FRAME, stamp, position=key["position"],
+                        orientation=orientation, scale=np.maximum(diameters, 1e-4), color=color[:3] + (0.3,)),
+                _marker("key_labels", n, TEXT, BASE_FRAME, stamp, position=np.add(key["position"], [0, 0, 0.04]),
+                        scale=(0, 0, 0.03), color=(1.0, 1.0, 1.0, 1.0), text=f"{n + 1} {key['gripper']}")]
+        return _marker_array(markers, stamp)
+
+    def _on_keys(self, message: Any, log_time: int) -> None:
+        stamp = _stamp_ns(message.header)
+        frame = message.header.frame_id or BASE_FRAME
+        markers = []
+        for n, pose in enumerate(message.poses):
+            position = (pose.position.x, pose.position.y, pose.position.z)
+            markers += [_marker("taught_keys", n, SPHERE, frame, stamp, position=position, scale=(0.025,) * 3,
+                                color=(0.0, 0.8, 0.9, 0.9)),
+                        _marker("taught_labels", n, TEXT, frame, stamp, position=np.add(position, [0, 0, 0.04]),
+                                scale=(0, 0, 0.03), color=(1.0, 1.0, 1.0, 1.0), text=str(n + 1))]
+        self._write(KEY_POSITIONS, MARKER_ARRAY, LATCHED_QOS, lambda: _marker_array(markers, stamp, frame), log_time)
+
+    def _on_reference(self, message: Any, log_time: int) -> None:
+        stamp = _stamp_ns(message.header)
+        state = self._recent_states.get(stamp)
+        if state is None:
+            return  # no joint state of that stamp (yet): nothing to compare with
+        if self._robot is None:
+            self._robot = PandaModel()
+        positions = self._positions(self._decode(state, "sensor_msgs/msg/JointState"))
+        q = [positions[name] for name in self._robot.names.arm_joints]
+        tcp, _ = self._robot.forward_kinematics(q)
+        p = message.pose.position
+        error = tcp - np.array([p.x, p.y, p.z])
+        types = _types()
+        self._write(TRACKING_ERROR, VECTOR3_STAMPED, EVENT_QOS, lambda: serialize(types[VECTOR3_STAMPED](
+            header=_header(stamp, message.header.frame_id or BASE_FRAME), vector=_vector3(error)), VECTOR3_STAMPED),
+                    log_time)

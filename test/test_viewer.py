@@ -1,0 +1,394 @@
+"""kp_viewer as a real process, seen by a WebSocket client written here from the Foxglove protocol spec.
+
+The client is not the SDK's: it follows the Foxglove WebSocket protocol specification (v1,
+``docs/spec.md`` of foxglove/ws-protocol, which foxglove-sdk serves under the subprotocol
+``foxglove.sdk.v1``): JSON text frames with an ``op``, binary frames with a one-byte opcode and
+little-endian integers. ``websockets`` only does the RFC 6455 framing. Payloads are decoded with
+mcap_ros2's CDR decoder from the schemas the server advertises. Around the viewer run a real
+``kp_recorder`` and this process as the robot (joint states and drill poses over Fast DDS).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import struct
+import time
+import xml.etree.ElementTree as ElementTree
+from collections import defaultdict
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseArray, PoseStamped
+from mcap_ros2._dynamic import generate_dynamic
+from ros_testing import VENV_BIN
+from sensor_msgs.msg import JointState
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from kp_promp import quaternion as quat
+from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, link_kinematics
+from kp_promp.ros.common import LATCHED, RELIABLE
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+RECORDER_SERVICES = ["/kp_recorder/start_demo", "/kp_recorder/insert_here", "/kp_recorder/finish_demo",
+                     "/kp_recorder/discard_demo"]
+CDR_EMPTY = b"\x00\x01\x00\x00"  # a CDR little-endian encapsulation header and nothing: Trigger's request
+PUBLISH_PERIOD = 0.02  # s between the robot's joint states and poses
+
+
+class FoxgloveClient:
+    """A Foxglove WebSocket client (the protocol spec's messages; ``websockets`` for the framing)."""
+
+    def __init__(self, port: int):
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None, open_timeout=10,
+                          legacy=True)
+        self.closed = False  # by the server
+        self.server_info: dict | None = None
+        self.channels: dict[str, dict] = {}  # topic -> advertised channel
+        self.services: dict[str, dict] = {}  # name -> advertised service
+        self.statuses: list[dict] = []
+        self.failures: dict[int, dict] = {}  # call id -> serviceCallFailure
+        self.responses: dict[int, tuple[int, str, bytes]] = {}  # call id -> (service id, encoding, payload)
+        self.assets: dict[int, tuple[int, str, bytes]] = {}  # request id -> (status, error, data)
+        self.data: dict[int, list[tuple[int, bytes]]] = defaultdict(list)  # subscription id -> (log time, payload)
+        self.subscriptions: dict[str, int] = {}
+        self._next_id = 1
+
+    def close(self) -> None:
+        self.ws.close()
+
+    def pump(self, timeout: float = 0.01) -> None:
+        """Receive and file every frame that arrives within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                frame = self.ws.recv(timeout=max(0.0, deadline - time.monotonic()))
+            except TimeoutError:
+                return
+            except ConnectionClosed:
+                self.closed = True
+                return
+            self._file(frame)
+
+    def _file(self, frame: str | bytes) -> None:
+        if isinstance(frame, str):
+            message = json.loads(frame)
+            op = message["op"]
+            if op == "serverInfo":
+                self.server_info = message
+            elif op == "advertise":
+                self.channels.update({c["topic"]: c for c in message["channels"]})
+            elif op == "advertiseServices":
+                self.services.update({s["name"]: s for s in message["services"]})
+            elif op == "status":
+                self.statuses.append(message)
+            elif op == "serviceCallFailure":
+                self.failures[message["callId"]] = message
+            return
+        opcode = frame[0]
+        if opcode == 0x01:  # Message Data: subscription id, log time, payload
+            subscription, log_time = struct.unpack_from("<IQ", frame, 1)
+            self.data[subscription].append((log_time, frame[13:]))
+        elif opcode == 0x03:  # Service Call Response: service id, call id, encoding, payload
+            service, call, length = struct.unpack_from("<III", frame, 1)
+            self.responses[call] = (service, frame[13:13 + length].decode(), frame[13 + length:])
+        elif opcode == 0x04:  # Fetch Asset Response: request id, status, error message, data
+            request, status, length = struct.unpack_from("<IBI", frame, 1)
+            self.assets[request] = (status, frame[10:10 + length].decode(), frame[10 + length:])
+
+    def wait(self, predicate, timeout: float = 20.0, between=lambda: None) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            between()
+            self.pump(0.02)
+        return predicate()
+
+    def _id(self) -> int:
+        self._next_id += 1
+        return self._next_id
+
+    def subscribe(self, topic: str) -> int:
+        subscription = self._id()
+        self.ws.send(json.dumps({"op": "subscribe",
+                                 "subscriptions": [{"id": subscription, "channelId": self.channels[topic]["id"]}]}))
+        self.subscriptions[topic] = subscription
+        return subscription
+
+    def messages(self, topic: str) -> list[tuple[int, bytes]]:
+        return self.data[self.subscriptions[topic]]
+
+    def call(self, name: str, payload: bytes = CDR_EMPTY, encoding: str = "cdr", service_id: int | None = None) -> int:
+        """Service Call Request (opcode 2): service id, call id, encoding, payload."""
+        call = self._id()
+        service_id = self.services[name]["id"] if service_id is None else service_id
+        self.ws.send(b"\x02" + struct.pack("<III", service_id, call, len(encoding)) + encoding.encode() + payload)
+        return call
+
+    def fetch_asset(self, uri: str) -> int:
+        request = self._id()
+        self.ws.send(json.dumps({"op": "fetchAsset", "uri": uri, "requestId": request}))
+        return request
+
+
+def decoder(schema_name: str, schema: str):
+    """mcap_ros2's CDR decoder of a type from its ros2msg schema text."""
+    return generate_dynamic(schema_name, schema)[schema_name]
+
+
+def channel_decoder(client: FoxgloveClient, topic: str):
+    channel = client.channels[topic]
+    assert (channel["encoding"], channel["schemaEncoding"]) == ("cdr", "ros2msg")
+    return decoder(channel["schemaName"], channel["schema"])
+
+
+def response_decoder(client: FoxgloveClient, name: str):
+    response = client.services[name]["response"]
+    assert (response["encoding"], response["schemaEncoding"]) == ("cdr", "ros2msg")
+    return decoder(response["schemaName"], response["schema"])
+
+
+class Robot:
+    """This process as the robot: joint states and a drill pose, paced by the clock (no sleeps)."""
+
+    def __init__(self, ros):
+        self.ros = ros
+        self.joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
+        self.drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
+        self.q = np.concatenate([READY_CONFIGURATION + 0.05, [0.035, 0.035]])
+        self.last = 0.0
+        self.sent = 0
+
+    def step(self) -> None:
+        now = time.monotonic()
+        if now - self.last >= PUBLISH_PERIOD:
+            self.last = now
+            self.sent += 1
+            stamp = self.ros.node.get_clock().now().to_msg()
+            state = JointState(name=list(JOINT_NAMES), position=self.q.tolist(), velocity=[0.0] * 9)
+            state.header.stamp = stamp
+            self.joints.publish(state)
+            pose = PoseStamped()
+            pose.header.stamp, pose.header.frame_id = stamp, "panda_link0"
+            pose.pose.position.x, pose.pose.position.y, pose.pose.orientation.w = 0.5, -0.3, 1.0
+            self.drill.publish(pose)
+        self.ros.executor.spin_once(timeout_sec=0.0)
+
+
+def start_viewer(launch, *args) -> tuple[object, int]:
+    """The viewer as its console script (python -m before setup.py declares it) on a free port; its port."""
+    command = ("kp_viewer",) if (VENV_BIN / "kp_viewer").exists() else ("python", "-m", "kp_promp.ros.viewer")
+    viewer = launch(*command, "--ros-args", "-p", "port:=0", *args)
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        found = re.search(r"Foxglove WebSocket server on ws://127\.0\.0\.1:(\d+)", viewer.output())
+        if found:
+            return viewer, int(found.group(1))
+        assert viewer.alive(), viewer.output()
+        time.sleep(0.05)  # polling the log of a process we do not talk to otherwise
+    raise AssertionError(f"the viewer did not start: {viewer.output()}")
+
+
+@pytest.fixture
+def teaching(ros, launch, tmp_path):
+    """A kp_recorder, the robot (this process) and the viewer."""
+    recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path / 'demos'}",
+                      "-p", "joint_state_timeout:=5.0", "-p", "frame_timeout:=5.0")
+    viewer, port = start_viewer(launch, "-p", "tf_divider:=1")
+    robot = Robot(ros)
+    return recorder, viewer, port, robot
+
+
+def _transforms(message) -> dict[str, object]:
+    return {t.child_frame_id: t for t in message.transforms}
+
+
+def test_live_view_streams_transforms_and_teaches_through_foxglove_services(ros, teaching):
+    recorder, viewer, port, robot = teaching
+    client = FoxgloveClient(port)
+    try:
+        assert client.wait(lambda: client.server_info is not None, 10.0)
+        assert "services" in client.server_info["capabilities"]
+        assert client.wait(lambda: {"/tf", "/joint_states", "/robot_description"} <= set(client.channels)
+                           and set(RECORDER_SERVICES) <= set(client.services), 30.0, robot.step), \
+            (sorted(client.channels), sorted(client.services), viewer.output())
+        for topic in ("/tf", "/robot_description", "/joint_states"):
+            client.subscribe(topic)
+        tf = channel_decoder(client, "/tf")
+
+        def arm():
+            return [m for m in (tf(p) for _, p in client.messages("/tf")) if "panda_link1" in _transforms(m)]
+
+        assert client.wait(lambda: len(arm()) >= 3 and client.messages("/robot_description"), 20.0, robot.step)
+
+        # the transforms are the forward kinematics of the joint states this process publishes
+        joints, _, transforms = link_kinematics()
+        expected = {child: (t, r) for _, child, t, r in transforms(dict(zip(JOINT_NAMES, robot.q)))}
+        received = _transforms(arm()[-1])
+        assert set(received) == set(expected) == {"panda_link1", "panda_link2", "panda_link3", "panda_link4",
+                                                  "panda_link5", "panda_link6", "panda_link7",
+                                                  "panda_leftfinger", "panda_rightfinger"}
+        for child, (translation, rotation) in expected.items():
+            t = received[child].transform
+            assert np.allclose([t.translation.x, t.translation.y, t.translation.z], translation, atol=1e-12)
+            assert np.allclose(quat.to_matrix([t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w]), rotation,
+                               atol=1e-12)
+        description = channel_decoder(client, "/robot_description")(client.messages("/robot_description")[0][1]).data
+        root = ElementTree.fromstring(description)
+        assert {j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"} == set(joints)
+
+        # a mesh of the description, fetched through the server; nothing outside the description's folder
+        mesh = next(root.iter("mesh")).get("filename")
+        assets = [client.fetch_asset(mesh), client.fetch_asset("file:///etc/hostname")]
+        assert client.wait(lambda: all(a in client.assets for a in assets), 10.0, robot.step)
+        status, _, data = client.assets[assets[0]]
+        assert status == 0 and data == open(urlparse(mesh).path, "rb").read()
+        assert client.assets[assets[1]][0] == 1
+
+        # teach from Foxglove: start a demonstration and insert a key position through the viewer
+        keys = []
+        ros.node.create_subscription(PoseArray, "/kp_recorder/key_positions", keys.append, LATCHED)
+        trigger = response_decoder(client, "/kp_recorder/insert_here")
+        for name in ("/kp_recorder/start_demo", "/kp_recorder/insert_here"):
+            call = client.call(name)
+            assert client.wait(lambda: call in client.responses or call in client.failures, 20.0, robot.step), name
+            assert call not in client.failures, client.failures[call]
+            service, encoding, payload = client.responses[call]
+            assert (service, encoding) == (client.services[name]["id"], "cdr")
+            answer = trigger(payload)
+            assert answer.success, (name, answer.message, recorder.output())
+        assert client.wait(lambda: keys and len(keys[-1].poses) == 1, 10.0, robot.step), recorder.output()
+    finally:
+        client.close()
+    assert viewer.alive() and recorder.alive()
+
+
+def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teaching):
+    _, viewer, port, robot = teaching
+    bad = FoxgloveClient(port)
+    assert bad.wait(lambda: bad.server_info is not None and "/kp_recorder/insert_here" in bad.services, 20.0,
+                    robot.step), viewer.output()
+    insert = bad.services["/kp_recorder/insert_here"]["id"]
+    bad.ws.send("not json")
+    bad.ws.send(json.dumps({"op": "noSuchOperation"}))
+    bad.ws.send(b"\x7f\x00\x01")  # an unknown binary opcode
+    bad.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": 9999}]}))
+    calls = {"malformed": bad.call("/kp_recorder/insert_here", b"\x01"),  # not CDR
+             "json": bad.call("/kp_recorder/insert_here", b"{}", encoding="json"),
+             "unknown": bad.call("/kp_recorder/insert_here", service_id=insert + 1000)}
+    assert bad.wait(lambda: len(bad.statuses) >= 4 and all(c in bad.failures for c in calls.values()), 20.0,
+                    robot.step), (bad.statuses, bad.failures)
+    assert all(status["level"] == 2 for status in bad.statuses)
+    assert "malformed std_srvs/srv/Trigger request" in bad.failures[calls["malformed"]]["message"]
+    assert "Unsupported encoding" in bad.failures[calls["json"]]["message"]
+    assert "Unknown service" in bad.failures[calls["unknown"]]["message"]
+    assert not bad.responses
+    # a frame RFC 6455 forbids (FIN, the reserved opcode 0x3, masked, empty): the server drops that connection
+    bad.ws.socket.sendall(b"\x83\x80\x00\x00\x00\x00")
+    assert bad.wait(lambda: bad.closed, 10.0, robot.step)
+
+    good = FoxgloveClient(port)
+    try:
+        assert good.wait(lambda: good.server_info is not None and "/tf" in good.channels
+                         and "/kp_recorder/discard_demo" in good.services, 20.0, robot.step)
+        good.subscribe("/tf")
+        count = len(good.messages("/tf"))
+        assert good.wait(lambda: len(good.messages("/tf")) > count + 3, 20.0, robot.step)
+        call = good.call("/kp_recorder/discard_demo")
+        assert good.wait(lambda: call in good.responses, 20.0, robot.step), good.failures
+        answer = response_decoder(good, "/kp_recorder/discard_demo")(good.responses[call][2])
+        assert answer.success is False and "no demonstration" in answer.message  # the recorder's own answer
+    finally:
+        good.close()
+    assert viewer.alive()
+
+
+def test_a_bad_parameter_or_a_port_in_use_is_a_configuration_error(launch):
+    command = ("kp_viewer",) if (VENV_BIN / "kp_viewer").exists() else ("python", "-m", "kp_promp.ros.viewer")
+    bad = launch(*command, "--ros-args", "-p", "port:=70000")
+    assert bad.popen.wait(30) == 2 and "configuration error" in bad.output() and "port" in bad.output()
+    first, port = start_viewer(launch)
+    second = launch(*command, "--ros-args", "-p", f"port:={port}")
+    assert second.popen.wait(30) == 2, second.output()
+    assert f"cannot serve on 127.0.0.1:{port}" in second.output()
+    assert first.alive()
+
+
+def _config_keys(cls) -> set[str]:
+    """The JSON keys of one of the SDK's typed layout configs (foxglove.layouts, generated from Foxglove's schema)."""
+    import dataclasses
+    blank = cls.__new__(cls)
+    for field in dataclasses.fields(cls):
+        setattr(blank, field.name, None)
+    return set(blank._to_dict())  # noqa: SLF001 (the SDK's own serialisation of the config)
+
+
+def test_the_layout_is_a_foxglove_export_of_what_the_viewer_and_the_bags_offer():
+    """docs/foxglove/kp_promp.json: Foxglove's export format, the SDK's config keys, our topics and services.
+
+    The format (top-level keys, the mosaic of first/second/direction/splitPercentage, panels keyed
+    ``Type!id``) is that of the layouts Foxglove exported for the foxglove-sdk examples; the panel
+    types are those of Foxglove's panel catalog (3D, Plot, CallService, RawMessages); the configs'
+    keys must be keys of foxglove-sdk's typed layout configs.
+    """
+    import foxglove.layouts as fl
+
+    from kp_promp.ros import viewer
+    from kp_promp.ros.visualization import DERIVED_TOPICS, typestore
+    layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove" / "kp_promp.json").read_text())
+    assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
+    panels = layout["configById"]
+
+    def leaves(node):
+        if isinstance(node, str):
+            return [node]
+        assert set(node) == {"first", "second", "direction", "splitPercentage"}
+        assert node["direction"] in ("row", "column") and 0 < node["splitPercentage"] < 100
+        return leaves(node["first"]) + leaves(node["second"])
+
+    placed = leaves(layout["layout"])
+    assert sorted(placed) == sorted(panels)
+    kinds = {name.split("!")[0] for name in panels}
+    assert kinds == {"3D", "Plot", "CallService", "RawMessages"}
+    title = {"foxglovePanelTitle"}
+    served = set(viewer.DEFAULT_TOPICS) | DERIVED_TOPICS
+    fields = {topic: typestore().fielddefs[type_name][1] for topic, type_name in (
+        ("/effort_controller/commands", "std_msgs/msg/Float64MultiArray"),
+        ("/kp_viz/tracking_error", "geometry_msgs/msg/Vector3Stamped"),
+        ("/kp_recorder/events", "std_msgs/msg/String"))}
+    topic_keys = set().union(*(_config_keys(c) for c in (
+        fl.BaseRendererRosMarkerTopicSettings, fl.BaseRendererUrdfTopicSettings, fl.BaseRendererPoseTopicSettings,
+        fl.BaseRendererPosesTopicSettings)))
+    services = set()
+    for name, config in panels.items():
+        kind = name.split("!")[0]
+        if kind == "3D":
+            assert set(config) <= _config_keys(fl.ThreeDeeConfig) | title
+            assert set(config["cameraState"]) <= _config_keys(fl.ThreeDeeCameraState)
+            assert set(config["scene"]) <= _config_keys(fl.BaseRendererSceneSettings)
+            assert set(config["scene"]["transforms"]) <= _config_keys(fl.BaseRendererTransforms)
+            assert config["followTf"] == "panda_link0"
+            assert set(config["topics"]) <= served
+            assert all(set(settings) <= topic_keys for settings in config["topics"].values())
+            assert all(set(layer) <= _config_keys(fl.BaseRendererGridLayerSettings) | {"frameLocked"}
+                       for layer in config["layers"].values())
+            visible = {t for t, settings in config["topics"].items() if settings["visible"]}
+            assert {"/robot_description", "/kp_viz/scene", "/kp_viz/model", "/kp_viz/key_positions"} <= visible
+        elif kind == "Plot":
+            assert set(config) <= _config_keys(fl.PlotConfig) | title
+            for path in config["paths"]:
+                assert set(path) <= _config_keys(fl.PlotSeries)
+                topic, field, *rest = re.fullmatch(r"(/[^.]+)\.(\w+)(?:\[(\d)\]|\.(\w))?", path["value"]).groups()
+                assert topic in served and field in dict(fields[topic]), path["value"]
+        elif kind == "CallService":
+            assert set(config) <= _config_keys(fl.ServiceCallConfig) | title
+            assert json.loads(config["requestPayload"]) == {}
+            services.add(config["serviceName"])
+        else:
+            assert set(config) <= _config_keys(fl.RawMessagesConfig) | title
+            assert config["topicPath"].split(".")[0] in served
+    assert services == set(viewer.DEFAULT_SERVICES)

@@ -1,0 +1,376 @@
+"""Derived channels of a bag (kp_promp/ros/visualization.py), read back with the mcap library's own decoder.
+
+The bag is written here through BagWriter and DerivedChannels from real recorded data: the committed
+handover bag (1 kHz joint states, camera drill poses, the controller's references and events), the
+model learned from the committed teaching bag and a key-position array of that bag, each message
+passed as the CDR bytes the recorder receives. Then mcap_ros2's decoder (independent of our writer and
+of rosbags' serializer) reads /tf, /tf_static, /robot_description and the markers back.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ElementTree
+from collections import defaultdict
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap_ros2._dynamic import generate_dynamic
+from mcap_ros2.decoder import DecoderFactory
+
+import msg_schemas
+from kp_promp import quaternion as quat
+from kp_promp.model import KPModel
+from kp_promp.robot import PandaModel, link_kinematics
+from kp_promp.ros import visualization as viz
+from kp_promp.ros.bag import BagWriter, bag_summary, qos_profiles_from_yaml, read_raw, type_hash
+from kp_promp.transforms import Pose
+
+REPO = Path(__file__).resolve().parents[1]
+HANDOVER, TEACHING, MODEL = (REPO / "bags" / name for name in ("handover.mcap", "teaching.mcap", "model.json"))
+TCP_CHAIN_TOLERANCE = 1e-9  # m and rad: the hand's pose chained from the tf tree against Pinocchio's
+
+
+class Warnings:
+    def __init__(self):
+        self.lines = []
+
+    def warning(self, text):
+        self.lines.append(text)
+
+
+def _copy_topics(writer: BagWriter, bag: Path) -> None:
+    for topic, info in bag_summary(bag).topics.items():
+        writer.add_topic(topic, info.type_name, qos_profiles_from_yaml(info.offered_qos_profiles), info.type_hash)
+
+
+@pytest.fixture(scope="module")
+def derived_bag(tmp_path_factory):
+    """The handover bag, the model and the taught key positions, with the derived channels."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+    path = tmp_path_factory.mktemp("viz") / "derived.mcap"
+    keys = [m for m in read_raw(TEACHING, ["/kp_recorder/key_positions"])][-1]
+    log = Warnings()
+    with BagWriter(path) as writer:
+        _copy_topics(writer, HANDOVER)
+        writer.add_topic("/kp_learner/model", "std_msgs/msg/String")
+        writer.add_topic("/kp_recorder/key_positions", keys.type_name)
+        derived = viz.DerivedChannels(writer, logger=log)
+        for k, message in enumerate(read_raw(HANDOVER)):
+            if k == 0:  # latched topics: in a bag they come first
+                model = serialize_message(String(data=MODEL.read_text()))
+                for topic, data in (("/kp_learner/model", model), ("/kp_recorder/key_positions", keys.data)):
+                    writer.write(topic, data, message.log_time)
+                    derived.on_message(topic, data, message.log_time)
+            writer.write(message.topic, message.data, message.log_time, message.publish_time)
+            derived.on_message(message.topic, message.data, message.log_time)
+    assert not log.lines, log.lines
+    return path
+
+
+@pytest.fixture(scope="module")
+def decoded(derived_bag):
+    """topic -> [(log_time, message)] as mcap_ros2 decodes them; and the channels and schemas."""
+    messages = defaultdict(list)
+    with open(derived_bag, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for _, channel, message, ros in reader.iter_decoded_messages():
+            messages[channel.topic].append((message.log_time, ros))
+    channels = {c.topic: c for c in summary.channels.values()}
+    schemas = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
+    return messages, channels, schemas
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _matrix(rotation) -> np.ndarray:
+    return quat.to_matrix([rotation.x, rotation.y, rotation.z, rotation.w])
+
+
+def _vector(v) -> np.ndarray:
+    return np.array([v.x, v.y, v.z])
+
+
+def test_tf_holds_the_forward_kinematics_of_the_recorded_joint_states(decoded):
+    messages, _, _ = decoded
+    (_, static), *_ = messages["/tf_static"]
+    fixed = {t.child_frame_id: t for t in static.transforms}
+    assert {(t.header.frame_id, c) for c, t in fixed.items()} == {
+        ("panda_link7", "panda_link8"), ("panda_link8", "panda_hand"), ("panda_hand", "panda_hand_tcp")}
+    states = {}
+    for log_time, state in messages["/joint_states"]:
+        states.setdefault(_ns(state.header.stamp), (log_time, state))
+    robot = PandaModel()
+    arm = [message for message in messages["/tf"] if message[1].transforms[0].child_frame_id != "drill"]
+    # every 10th joint state of a new stamp (the lockstep sim republishes a waiting state unchanged)
+    assert len(arm) == math.ceil(len(states) / 10)
+    joints = set(link_kinematics()[0])
+    for log_time, message in arm:
+        tree = {t.child_frame_id: t for t in message.transforms}
+        assert set(tree) == {"panda_link1", "panda_link2", "panda_link3", "panda_link4", "panda_link5",
+                             "panda_link6", "panda_link7", "panda_leftfinger", "panda_rightfinger"}
+        stamp = _ns(message.transforms[0].header.stamp)
+        assert {_ns(t.header.stamp) for t in message.transforms} == {stamp}
+        state_log_time, state = states[stamp]  # stamped as its source, logged at its source's time
+        assert log_time == state_log_time
+        tree.update(fixed)
+        position, rotation, link = np.zeros(3), np.eye(3), "panda_hand_tcp"
+        while link != "panda_link0":  # the hand's pose chained down the tree
+            transform = tree[link]
+            position = _matrix(transform.transform.rotation) @ position + _vector(transform.transform.translation)
+            rotation = _matrix(transform.transform.rotation) @ rotation
+            link = transform.header.frame_id
+        q = dict(zip(state.name, state.position))
+        expected_position, expected_rotation = robot.forward_kinematics([q[f"panda_joint{i}"] for i in range(1, 8)])
+        assert np.abs(position - expected_position).max() < TCP_CHAIN_TOLERANCE
+        assert np.abs(rotation - expected_rotation).max() < TCP_CHAIN_TOLERANCE
+        assert joints == set(state.name)
+
+
+def test_each_drill_pose_is_a_transform_of_the_drill_frame(decoded):
+    messages, _, _ = decoded
+    drill = {_ns(m.transforms[0].header.stamp): m.transforms[0] for _, m in messages["/tf"]
+             if m.transforms[0].child_frame_id == "drill"}
+    poses = messages["/drill/pose"]
+    assert len(drill) == len({_ns(p.header.stamp) for _, p in poses}) > 100
+    for _, pose in poses:
+        transform = drill[_ns(pose.header.stamp)]
+        assert transform.header.frame_id == "panda_link0"
+        assert np.allclose(_vector(transform.transform.translation), _vector(pose.pose.position), atol=1e-12)
+        o = pose.pose.orientation
+        r = transform.transform.rotation
+        assert np.allclose([r.x, r.y, r.z, r.w], [o.x, o.y, o.z, o.w], atol=1e-12)
+
+
+def test_robot_description_is_a_latched_urdf_whose_joints_match_the_joint_states(decoded):
+    import pinocchio as pin
+    messages, channels, _ = decoded
+    description = messages["/robot_description"][0][1].data
+    root = ElementTree.fromstring(description)
+    moving = {j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"}
+    assert moving == set(messages["/joint_states"][0][1].name)
+    assert pin.buildModelFromXML(description).nq == 9
+    meshes = [m.get("filename") for m in root.iter("mesh")]
+    assert meshes and all(uri.startswith("file://") and Path(urlparse(uri).path).is_file() for uri in meshes)
+    assert {link.get("name") for link in root.findall("link")} >= {"panda_link0", "panda_hand_tcp"}
+    for topic in ("/robot_description", "/tf_static", "/kp_viz/scene", "/kp_viz/model", "/kp_viz/key_positions"):
+        (offer,) = yaml.safe_load(channels[topic].metadata["offered_qos_profiles"])
+        assert (offer["reliability"], offer["durability"], offer["depth"]) == ("reliable", "transient_local", 1)
+    (offer,) = yaml.safe_load(channels["/tf"].metadata["offered_qos_profiles"])
+    assert (offer["durability"], offer["depth"]) == ("volatile", 100)
+
+
+def test_derived_schemas_are_ros2msg_texts_with_their_type_hashes(decoded):
+    _, channels, schemas = decoded
+    expected = {"/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage",
+                "/robot_description": "std_msgs/msg/String", "/kp_viz/scene": "visualization_msgs/msg/MarkerArray",
+                "/kp_viz/model": "visualization_msgs/msg/MarkerArray",
+                "/kp_viz/tracking_error": "geometry_msgs/msg/Vector3Stamped"}
+    for topic, type_name in expected.items():
+        assert (schemas[topic].name, schemas[topic].encoding) == (type_name, "ros2msg")
+        assert schemas[topic].data.decode() == msg_schemas.ros2msg_schema(type_name)
+        assert channels[topic].metadata["topic_type_hash"] == viz.type_hash(type_name)
+    # tf2_msgs is not installed: its hash is rosbags'; rosbags' agrees with the installed type descriptions
+    for type_name in ("geometry_msgs/msg/TransformStamped", "sensor_msgs/msg/JointState", "std_msgs/msg/String"):
+        assert viz.type_hash(type_name) == type_hash(type_name) != ""
+    assert viz.type_hash("tf2_msgs/msg/TFMessage").startswith("RIHS01_")
+
+
+def test_tf_message_schema_is_the_vendored_upstream_text_with_installed_dependencies():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("gen_msg_schemas", REPO / "tools" / "gen_msg_schemas.py")
+    generator = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(generator)
+    text = msg_schemas.ros2msg_schema("tf2_msgs/msg/TFMessage")
+    root, *dependencies = text.split("\n" + "=" * 80 + "\n")
+    assert root + "\n" == generator.VENDORED["tf2_msgs/msg/TFMessage"] + "\n"
+    assert dependencies[0] == "MSG: geometry_msgs/TransformStamped\n" + msg_schemas.ros2msg_schema(
+        "geometry_msgs/msg/TransformStamped").split("\n" + "=" * 80 + "\n")[0]
+    for type_name in (*generator.VENDORED, "std_srvs/srv/Trigger_Request", "std_srvs/srv/Trigger_Response"):
+        assert type_name in generate_dynamic(type_name, msg_schemas.ros2msg_schema(type_name))
+
+
+def test_scene_markers_are_the_sims_objects_in_their_frames(decoded):
+    messages, _, _ = decoded
+    (_, scene), *_ = messages["/kp_viz/scene"]
+    clear, *markers = scene.markers
+    assert clear.action == viz.DELETEALL
+    assert {m.ns for m in markers} == {"table", "boxes", "drill"}
+    for marker in markers:
+        assert marker.type == viz.CUBE
+        assert marker.header.frame_id == ("drill" if marker.ns == "drill" else "panda_link0")
+        assert marker.frame_locked == (marker.ns == "drill")
+    assert len(markers) == len(viz.SCENE_BOXES)
+
+
+def test_scene_boxes_are_the_sims_geometry():
+    import mujoco
+
+    from sim_bridge.model import build_model
+    model = build_model()
+    for box in viz.SCENE_BOXES:
+        geom = model.geom(box.name)
+        body = model.body(int(geom.bodyid[0]))
+        assert np.allclose(geom.size, box.half_size, atol=1e-12), box.name
+        assert int(geom.type[0]) == mujoco.mjtGeom.mjGEOM_BOX
+        if box.frame == "drill":
+            assert body.name == "drill" and np.allclose(geom.pos, box.center, atol=1e-12), box.name
+        else:
+            assert np.allclose(body.pos + geom.pos, box.center, atol=1e-12), box.name
+
+
+def test_model_markers_show_the_prediction_for_the_drill_pose(decoded):
+    messages, _, _ = decoded
+    model = KPModel.from_json(MODEL.read_text())
+    (_, first), *later = messages["/kp_viz/model"]
+    poses = messages["/drill/pose"]
+    # computed once the first drill pose arrived, for that pose
+    p = poses[0][1].pose
+    drill = Pose.create([p.position.x, p.position.y, p.position.z],
+                        [p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
+    prediction = model.predict({"drill": drill})
+    by_ns = defaultdict(list)
+    for marker in first.markers[1:]:
+        by_ns[marker.ns].append(marker)
+    assert first.markers[0].action == viz.DELETEALL
+    keys = sorted(by_ns["key_positions"], key=lambda m: m.id)
+    assert len(keys) == model.n_key_positions == len(by_ns["key_ellipsoids_2sigma"]) == len(by_ns["key_labels"])
+    for marker, key in zip(keys, prediction["key_positions"]):
+        assert np.allclose(_vector(marker.pose.position), key["position"], atol=1e-12)
+        assert (marker.color.r > marker.color.g) == (key["gripper"] == "closed")
+    for marker, key in zip(sorted(by_ns["key_ellipsoids_2sigma"], key=lambda m: m.id), prediction["key_positions"]):
+        # the ellipsoid's axes are the covariance's eigenvectors, its diameters 4 sigma
+        rotation = _matrix(marker.pose.orientation)
+        covariance = rotation @ np.diag((_vector(marker.scale) / 4.0) ** 2) @ rotation.T
+        assert np.allclose(covariance, key["position_covariance"], atol=1e-10)
+    (path,), (tube,) = by_ns["mean_path"], by_ns["tube_2sigma"]
+    mean, _ = model.trajectory_distribution(np.linspace(0, model.timing.total, 60), {"drill": drill})
+    assert np.allclose([_vector(p) for p in path.points], mean, atol=1e-12)
+    assert len(tube.points) == 6 * 12 * 59 and 0 < tube.color.a < 1
+    # the handover pushes the drill: the markers follow it, at most twice a second of log time
+    assert later and all(b[0] - a[0] >= 0.5e9 for a, b in zip(messages["/kp_viz/model"], later))
+
+
+def test_taught_key_positions_and_tracking_error(decoded):
+    messages, _, _ = decoded
+    (_, keys), = messages["/kp_recorder/key_positions"]
+    (_, markers), = messages["/kp_viz/key_positions"]
+    spheres = [m for m in markers.markers if m.ns == "taught_keys"]
+    assert [_vector(m.pose.position).tolist() for m in spheres] == [_vector(p.position).tolist() for p in keys.poses]
+    robot = PandaModel()
+    states = {_ns(s.header.stamp): s for _, s in messages["/joint_states"]}
+    references = {_ns(r.header.stamp): r for _, r in messages["/kp_controller/reference"]}
+    errors = messages["/kp_viz/tracking_error"]
+    assert len(errors) > 0.9 * len(references)
+    for _, error in errors:
+        stamp = _ns(error.header.stamp)
+        q = dict(zip(states[stamp].name, states[stamp].position))
+        tcp, _ = robot.forward_kinematics([q[f"panda_joint{i}"] for i in range(1, 8)])
+        assert np.allclose(_vector(error.vector), tcp - _vector(references[stamp].pose.position), atol=1e-12)
+    assert max(np.linalg.norm(_vector(e.vector)) for _, e in errors) < 0.05
+
+
+def test_sigma_tube_is_the_marginal_ellipse_across_the_path():
+    x = np.linspace(0.0, 1.0, 11)
+    mean = np.stack([x, np.zeros_like(x), np.full_like(x, 0.3)], axis=1)
+    mean = np.insert(mean, 5, mean[5], axis=0)  # a rest: the path stands still for a sample
+    sigma_y, sigma_z = 0.01, 0.03
+    covariance = np.tile(np.diag([0.05**2, sigma_y**2, sigma_z**2]), (len(mean), 1, 1))
+    vertices = viz.sigma_tube(mean, covariance, sigmas=2.0, sides=16)
+    assert vertices.shape == (6 * 16 * (len(mean) - 1), 3) and np.all(np.isfinite(vertices))
+    assert np.allclose(((vertices[:, 1] / (2 * sigma_y)) ** 2 + ((vertices[:, 2] - 0.3) / (2 * sigma_z)) ** 2), 1.0)
+    assert np.all(np.isin(np.round(vertices[:, 0], 12), np.round(x, 12)))
+
+
+def test_robot_description_modes():
+    import pinocchio as pin
+    boxes = viz.robot_description("box")
+    root = ElementTree.fromstring(boxes)
+    assert not list(root.iter("mesh")) and len(list(root.iter("box"))) >= 20
+    assert all(min(float(v) for v in b.get("size").split()) > 0 for b in root.iter("box"))
+    assert pin.buildModelFromXML(boxes).nq == 9
+    hand = next(link for link in root.findall("link") if link.get("name") == "panda_hand")
+    assert 0.15 < max(float(v) for v in hand.find("visual/geometry/box").get("size").split()) < 0.25
+    assert "package://example-robot-data/" in viz.robot_description("package")
+    assert viz.mesh_file(next(ElementTree.fromstring(viz.robot_description("file")).iter("mesh")).get("filename"))
+    assert viz.mesh_file("file:///etc/passwd") is None and viz.mesh_file("http://x/y.dae") is None
+    with pytest.raises(ValueError):
+        viz.robot_description("obj")
+
+
+class MemorySink:
+    def __init__(self, recorded=()):
+        self.topics, self.messages = set(recorded), defaultdict(list)
+
+    def has(self, topic):
+        return topic in self.topics
+
+    def add(self, topic, type_name, qos, topic_type_hash):
+        self.topics.add(topic)
+
+    def write(self, topic, data, log_time):
+        self.messages[topic].append((log_time, data))
+
+
+def test_bad_input_is_warned_about_and_never_raises():
+    log = Warnings()
+    sink = MemorySink()
+    derived = viz.DerivedChannels(sink, logger=log)
+    derived.on_message("/joint_states", b"\x00\x01\x00\x00garbage", 1)
+    derived.on_message("/kp_learner/model", b"\x00\x01\x00\x00\x05\x00\x00\x00{no}\x00", 2)
+    from geometry_msgs.msg import PoseStamped
+    bad = PoseStamped()
+    bad.pose.orientation.w = 0.0  # not a unit quaternion
+    derived.on_message("/drill/pose", bad, 3)
+    derived.on_message("/kp_controller/events", b"\x00\x01\x00\x00\x02\x00\x00\x00[\x00", 4)
+    assert len(log.lines) == 4 and all("ignored a message" in line for line in log.lines)
+    assert set(sink.messages) == {"/robot_description", "/tf_static", "/kp_viz/scene"}
+
+
+def test_a_topic_recorded_from_the_graph_is_not_derived():
+    from sensor_msgs.msg import JointState
+    from rclpy.serialization import serialize_message
+    log = Warnings()
+    sink = MemorySink(recorded={"/tf"})
+    derived = viz.DerivedChannels(sink, logger=log, tf_divider=1)
+    state = JointState(name=list(link_kinematics()[0]), position=[0.0] * 9)
+    derived.on_message("/joint_states", serialize_message(state), 10)
+    assert "/tf" not in sink.messages and "/tf_static" in sink.messages
+    assert log.lines == ["/tf is recorded from the graph: not deriving it"]
+
+
+def test_recorder_writes_the_derived_channels(ros, launch, tmp_path):
+    """The real mcap_recorder, once it carries DerivedChannels (its wiring is the lead's)."""
+    from kp_promp.ros import mcap_recorder
+    if not hasattr(mcap_recorder, "DerivedChannels"):
+        pytest.skip("mcap_recorder does not write derived channels yet")
+    from sensor_msgs.msg import JointState
+
+    from kp_promp.ros.common import RELIABLE
+    path = tmp_path / "recorded.mcap"
+    recorder = launch("mcap_recorder", "-o", str(path), "/joint_states")
+    publisher = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
+    names = list(link_kinematics()[0])
+    sent = []  # joint states published once the recorder subscribed
+
+    def publish():
+        state = JointState(name=names, position=[0.01 * len(sent)] * 7 + [0.02, 0.02])
+        state.header.stamp.sec = len(sent) + 1
+        publisher.publish(state)
+        if publisher.get_subscription_count() > 0:
+            sent.append(state)
+        return len(sent) > 100
+
+    assert ros.spin_until(publish, 30.0)
+    assert recorder.stop() == 0, recorder.output()
+    counts = bag_summary(path).counts()
+    assert counts["/tf"] >= counts["/joint_states"] // 10 > 0 and counts["/tf_static"] >= 1
+    assert counts["/robot_description"] >= 1 and counts["/kp_viz/scene"] >= 1
