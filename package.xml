@@ -15,7 +15,8 @@
   <!-- Every key below resolves with rosdep for Jazzy on Ubuntu 24.04 (noble); the entries,
        with the rosdistro commit they were read from, are in test/data/rosdep_snapshot.yaml and
        test/test_rosdep.py checks this file against them. Python libraries without a rosdep
-       key (mcap, movement_primitives, threadpoolctl, example-robot-data, ...) are not listed
+       key (mcap, movement_primitives, threadpoolctl, example-robot-data, foxglove-sdk (the live
+       view kp_viewer; rosdistro's foxglove-sdk repository releases only the C++ foxglove_bridge), ...) are not listed
        here: pip installs them (README, "not in rosdep"; pinned in requirements/). -->
 
   <buildtool_depend>python3-setuptools</buildtool_depend>
@@ -30,6 +31,8 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <!-- the bags' and the live view's markers (kp_promp/ros/visualization.py) -->
+  <exec_depend>visualization_msgs</exec_depend>
   <!-- launch/kp_promp.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
@@ -59,6 +62,8 @@
   <test_depend>python3-colcon-common-extensions</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
   <test_depend>trajectory_msgs</test_depend>
+  <!-- test/test_viewer.py: the protocol-level Foxglove WebSocket client -->
+  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

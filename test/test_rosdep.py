@@ -57,6 +57,7 @@ MODULE_KEYS = {
     "glfw": "python3-mujoco-pip",  # the mujoco wheel requires glfw (only sim_bridge --viewer imports it)
     "pytest": "python3-pytest",
     "mcap_ros2": "mcap-ros2-support",  # pip: mcap-ros2-support (the tests' independent bag decoder)
+    "websockets": "python3-websockets",  # test/test_viewer.py's Foxglove WebSocket client
 }
 #: Third-party top-level module -> its pip package, for modules without a rosdep key
 #: (the snapshot's ``not_in_rosdep`` says which keys were looked up).
@@ -64,6 +65,7 @@ NOT_IN_ROSDEP = {
     "mcap": "mcap",
     "threadpoolctl": "threadpoolctl",
     "movement_primitives": "movement_primitives",
+    "foxglove": "foxglove-sdk",  # the live view's server (kp_promp/ros/viewer.py)
 }
 #: Keys declared for what no import shows: key -> (file, a regular expression found in it).
 USED_WITHOUT_IMPORT = {

@@ -3,8 +3,9 @@
 The bag is written here through BagWriter and DerivedChannels from real recorded data: the committed
 handover bag (1 kHz joint states, camera drill poses, the controller's references and events), the
 model learned from the committed teaching bag and a key-position array of that bag, each message
-passed as the CDR bytes the recorder receives. Then mcap_ros2's decoder (independent of our writer and
-of rosbags' serializer) reads /tf, /tf_static, /robot_description and the markers back.
+passed as the CDR bytes the recorder receives. Then mcap_ros2's decoder (independent of our writer)
+reads /tf, /tf_static, /robot_description and the markers back. Derived messages are stamped and
+logged at their source's log time (the module's "one clock").
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def derived_bag(tmp_path_factory):
         _copy_topics(writer, HANDOVER)
         writer.add_topic("/kp_learner/model", "std_msgs/msg/String")
         writer.add_topic("/kp_recorder/key_positions", keys.type_name)
-        derived = viz.DerivedChannels(writer, logger=log)
+        derived = viz.DerivedChannels(viz.BagSink(writer), logger=log)
         for k, message in enumerate(read_raw(HANDOVER)):
             if k == 0:  # latched topics: in a bag they come first
                 model = serialize_message(String(data=MODEL.read_text()))
@@ -105,22 +106,22 @@ def test_tf_holds_the_forward_kinematics_of_the_recorded_joint_states(decoded):
     fixed = {t.child_frame_id: t for t in static.transforms}
     assert {(t.header.frame_id, c) for c, t in fixed.items()} == {
         ("panda_link7", "panda_link8"), ("panda_link8", "panda_hand"), ("panda_hand", "panda_hand_tcp")}
-    states = {}
+    stamps, states = set(), {}  # header stamps; log time -> the joint state logged then
     for log_time, state in messages["/joint_states"]:
-        states.setdefault(_ns(state.header.stamp), (log_time, state))
+        stamps.add(_ns(state.header.stamp))
+        states.setdefault(log_time, state)
     robot = PandaModel()
     arm = [message for message in messages["/tf"] if message[1].transforms[0].child_frame_id != "drill"]
     # every 10th joint state of a new stamp (the lockstep sim republishes a waiting state unchanged)
-    assert len(arm) == math.ceil(len(states) / 10)
+    assert len(arm) == math.ceil(len(stamps) / 10)
     joints = set(link_kinematics()[0])
     for log_time, message in arm:
         tree = {t.child_frame_id: t for t in message.transforms}
         assert set(tree) == {"panda_link1", "panda_link2", "panda_link3", "panda_link4", "panda_link5",
                              "panda_link6", "panda_link7", "panda_leftfinger", "panda_rightfinger"}
-        stamp = _ns(message.transforms[0].header.stamp)
-        assert {_ns(t.header.stamp) for t in message.transforms} == {stamp}
-        state_log_time, state = states[stamp]  # stamped as its source, logged at its source's time
-        assert log_time == state_log_time
+        # stamped and logged at its joint state's log time
+        assert {_ns(t.header.stamp) for t in message.transforms} == {log_time}
+        state = states[log_time]
         tree.update(fixed)
         position, rotation, link = np.zeros(3), np.eye(3), "panda_hand_tcp"
         while link != "panda_link0":  # the hand's pose chained down the tree
@@ -137,12 +138,12 @@ def test_tf_holds_the_forward_kinematics_of_the_recorded_joint_states(decoded):
 
 def test_each_drill_pose_is_a_transform_of_the_drill_frame(decoded):
     messages, _, _ = decoded
-    drill = {_ns(m.transforms[0].header.stamp): m.transforms[0] for _, m in messages["/tf"]
-             if m.transforms[0].child_frame_id == "drill"}
+    drill = {log_time: m.transforms[0] for log_time, m in messages["/tf"] if m.transforms[0].child_frame_id == "drill"}
     poses = messages["/drill/pose"]
-    assert len(drill) == len({_ns(p.header.stamp) for _, p in poses}) > 100
-    for _, pose in poses:
-        transform = drill[_ns(pose.header.stamp)]
+    assert len(drill) == len(poses) > 100
+    for log_time, pose in poses:
+        transform = drill[log_time]
+        assert _ns(transform.header.stamp) == log_time
         assert transform.header.frame_id == "panda_link0"
         assert np.allclose(_vector(transform.transform.translation), _vector(pose.pose.position), atol=1e-12)
         o = pose.pose.orientation
@@ -177,11 +178,44 @@ def test_derived_schemas_are_ros2msg_texts_with_their_type_hashes(decoded):
     for topic, type_name in expected.items():
         assert (schemas[topic].name, schemas[topic].encoding) == (type_name, "ros2msg")
         assert schemas[topic].data.decode() == msg_schemas.ros2msg_schema(type_name)
-        assert channels[topic].metadata["topic_type_hash"] == viz.type_hash(type_name)
-    # tf2_msgs is not installed: its hash is rosbags'; rosbags' agrees with the installed type descriptions
-    for type_name in ("geometry_msgs/msg/TransformStamped", "sensor_msgs/msg/JointState", "std_msgs/msg/String"):
-        assert viz.type_hash(type_name) == type_hash(type_name) != ""
-    assert viz.type_hash("tf2_msgs/msg/TFMessage").startswith("RIHS01_")
+        # the installed type descriptions' hashes; none for TFMessage, whose description is not installed
+        expected_hash = "" if type_name == "tf2_msgs/msg/TFMessage" else type_hash(type_name)
+        assert channels[topic].metadata["topic_type_hash"] == expected_hash
+        assert expected_hash.startswith("RIHS01_") or type_name == "tf2_msgs/msg/TFMessage"
+
+
+@pytest.mark.parametrize("type_name", ["visualization_msgs/msg/MarkerArray", "std_msgs/msg/String",
+                                       "geometry_msgs/msg/Vector3Stamped"])
+def test_encoder_writes_what_rclpy_reads(type_name):
+    """mcap_ros2's encoder from the ros2msg text writes what rclpy's type support writes: rclpy reads it back
+    field for field, and its own serialization of that message has the same length (only the alignment
+    padding, which Fast CDR leaves uninitialised, may differ)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from kp_promp.ros.bag import message_class
+    examples = {
+        "visualization_msgs/msg/MarkerArray": {"markers": [
+            viz._marker("a", 1, viz.TRIANGLE_LIST, "panda_link0", 1_500_000_001, position=(0.1, -0.2, 0.3),
+                        orientation=(0.0, 0.6, 0.0, 0.8), scale=(1, 2, 3), color=(0.1, 0.2, 0.3, 0.4),
+                        points=np.arange(9.0).reshape(3, 3) / 7, text="x", frame_locked=True),
+            viz._marker("", 0, viz.CUBE, "drill", 0, action=viz.DELETEALL)]},
+        "std_msgs/msg/String": {"data": "<robot name='ä'/>"},
+        "geometry_msgs/msg/Vector3Stamped": {"header": viz._header(2_000_000_003, "panda_link0"),
+                                             "vector": viz._xyz([1e-3, -2.5, np.pi])}}
+    data = viz.encode(examples[type_name], type_name)
+    message = deserialize_message(data, message_class(type_name))
+    again = serialize_message(message)
+    assert len(again) == len(data) and deserialize_message(again, message_class(type_name)) == message
+    if type_name == "visualization_msgs/msg/MarkerArray":
+        first, clear = message.markers
+        assert (first.ns, first.id, first.type, first.text, first.frame_locked, clear.action) == (
+            "a", 1, viz.TRIANGLE_LIST, "x", True, viz.DELETEALL)
+        assert (first.header.stamp.sec, first.header.stamp.nanosec, first.pose.orientation.y) == (1, 500_000_001, 0.6)
+        assert [[q.x, q.y, q.z] for q in first.points] == (np.arange(9.0).reshape(3, 3) / 7).tolist()
+    elif type_name == "std_msgs/msg/String":
+        assert message.data == "<robot name='ä'/>"
+    else:
+        assert [message.vector.x, message.vector.y, message.vector.z] == [1e-3, -2.5, np.pi]
 
 
 def test_tf_message_schema_is_the_vendored_upstream_text_with_installed_dependencies():
@@ -270,11 +304,14 @@ def test_taught_key_positions_and_tracking_error(decoded):
     references = {_ns(r.header.stamp): r for _, r in messages["/kp_controller/reference"]}
     errors = messages["/kp_viz/tracking_error"]
     assert len(errors) > 0.9 * len(references)
-    for _, error in errors:
-        stamp = _ns(error.header.stamp)
-        q = dict(zip(states[stamp].name, states[stamp].position))
+    reference_at = {log_time: r for log_time, r in messages["/kp_controller/reference"]}
+    for log_time, error in errors:  # stamped and logged at its reference's log time
+        assert _ns(error.header.stamp) == log_time
+        reference = reference_at[log_time]
+        state = states[_ns(reference.header.stamp)]  # the joint state of the reference's stamp
+        q = dict(zip(state.name, state.position))
         tcp, _ = robot.forward_kinematics([q[f"panda_joint{i}"] for i in range(1, 8)])
-        assert np.allclose(_vector(error.vector), tcp - _vector(references[stamp].pose.position), atol=1e-12)
+        assert np.allclose(_vector(error.vector), tcp - _vector(reference.pose.position), atol=1e-12)
     assert max(np.linalg.norm(_vector(e.vector)) for _, e in errors) < 0.05
 
 
@@ -313,7 +350,7 @@ class MemorySink:
     def has(self, topic):
         return topic in self.topics
 
-    def add(self, topic, type_name, qos, topic_type_hash):
+    def add(self, topic, type_name, qos):
         self.topics.add(topic)
 
     def write(self, topic, data, log_time):

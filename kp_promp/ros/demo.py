@@ -10,17 +10,6 @@
    duration, acceleration effort e (eq. 11 with the acceleration squared) and maximum
    tracking error; plots and a short render are written.
 
-The recorders run with ``use_sim_time``: their log times are the sim's ``/clock``, the clock of
-the messages' header stamps, so a bag's two times agree. A recorder starts recording at the first
-non-zero ``/clock`` and discovers topics on the sim's clock, and a waiting lockstep sim stands
-still, so the sim is stepped with zero torque until the recorder has subscribed
-(:meth:`Demo.record`). A run's recorder starts before the sim's reset (which sets the sim's time
-back to 0), so its bag holds a moment of the previous state with later stamps; the render keeps
-the run's window of stamps.
-Every bag also holds the derived channels Foxglove draws (kp_promp.ros.visualization, written by
-mcap_recorder): open one in Foxglove with the layout ``docs/foxglove/kp_promp.json``. With
-``--viewer`` the demo also starts ``kp_viewer`` (the live view on ws://127.0.0.1:8765).
-
 Outputs in ``out/demo/`` (replaced on each run): ``summary.json`` (a list of runs with
 ``scenario``, ``grasp_success``, ``place_success``, ``duration_s``, ``effort``,
 ``max_tracking_error_m``, ``mcap``), ``model.json``, ``demos/``, ``bags/``, ``logs/``,
@@ -41,7 +30,7 @@ from typing import Sequence
 import numpy as np
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from kp_promp.evaluation import acceleration_effort, score_pick_and_place, tracking_error
@@ -54,13 +43,10 @@ from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, pose_from_msg, sta
 __all__ = ["RunResult", "analyse_run", "main", "run_demo"]
 
 ESSENTIAL = ("sim_bridge", "kp_recorder", "kp_learner", "kp_controller")
-RECORDER_NODE = "mcap_recorder"  # the node name of every mcap_recorder the demo starts, one at a time
-LATE_TOPICS = frozenset({"/sim/hand_wrench"})  # published once the phase runs (by sim_teacher), not before
 TEACH_SCENARIOS = tuple(f"demo{k}" for k in range(1, 7))
 RUN_SCENARIOS = ("test1", "handover")
 RUN_TOPICS = ("/joint_states", "/drill/pose", "/sim/drill/true_pose", "/sim/drill/status",
-              "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/events", "/clock",
-              "/kp_learner/model", "/kp_learner/mean_path")  # the model: its markers in the bag
+              "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/events", "/clock")
 ANALYSED_TOPICS = ["/joint_states", "/kp_controller/reference", "/sim/drill/status", "/sim/drill/true_pose",
                    "/kp_controller/events"]  # of RUN_TOPICS, what analyse_run reads
 TEACH_TOPICS = ("/joint_states", "/drill/pose", "/sim/hand_wrench", "/kp_recorder/events",
@@ -87,7 +73,7 @@ def _log(message: str) -> None:
 class Demo:
     """The processes and the client of one demo session."""
 
-    def __init__(self, out: Path, teach_seed: int, sim_seed: int, components: int, viewer_port: int | None = None):
+    def __init__(self, out: Path, teach_seed: int, sim_seed: int, components: int):
         self.out = out
         self.supervisor = Supervisor(output=None, log_dir=out / "logs")
         self.teach_seed = teach_seed
@@ -97,15 +83,9 @@ class Demo:
         self.supervisor.start("kp_learner", NodeSpec("kp_learner", {"demo_dir": demo_dir, "components": components,
                                                                     "model_path": str(out / "model.json")}))
         self.supervisor.start("kp_controller", NodeSpec("kp_controller", {"payload_mass": 1.0}))
-        if viewer_port is not None:
-            self.supervisor.start("kp_viewer", NodeSpec("kp_viewer", {"use_sim_time": True, "port": viewer_port}))
-            _log(f"live view: Foxglove, Open connection, Foxglove WebSocket ws://127.0.0.1:{viewer_port} "
-                 "(layout docs/foxglove/kp_promp.json)")
         self.client = RosClient("kp_promp_demo")
         self.models: list[String] = []
         self.events: list[dict] = []
-        self._commands = self.client.node.create_publisher(Float64MultiArray, "/effort_controller/commands",
-                                                           RELIABLE)
         self.client.node.create_subscription(String, "/kp_learner/model", self.models.append, LATCHED)
         self.client.node.create_subscription(String, "/kp_controller/events",
                                              lambda m: self.events.append(json.loads(m.data)), RELIABLE)
@@ -119,33 +99,13 @@ class Demo:
             raise RuntimeError(f"{', '.join(dead)} exited; see {self.out / 'logs'}")
 
     def record(self, name: str, topics: Sequence[str]):
-        """Start an mcap_recorder for ``topics`` on the sim's clock; returns (process name, bag path).
-
-        The recorder (``use_sim_time``) starts at the first non-zero /clock and looks for topics on
-        a timer of its node clock, the sim's; a waiting lockstep sim stands still. So until the
-        recorder has subscribed to every topic that has publishers, the sim is stepped with zero
-        torque (one control period per command; the arm rests in gravity compensation). A teaching
-        or a run starts with a reset of the sim, so the steps change nothing that is recorded.
-        """
+        """Start an mcap_recorder for ``topics``; returns (process name, bag path)."""
         bag = self.out / "bags" / f"{name}.mcap"
-        node = self.client.node
-        # the previous recorder gone from the graph first, so that its subscriptions are not taken for this one's
-        node_gone = self.client.spin_until(lambda: RECORDER_NODE not in node.get_node_names(), 10.0)
-        if not node_gone:
-            _log(f"warning: an earlier {RECORDER_NODE} is still in the ROS graph")
-        self.supervisor.start(f"mcap_{name}", NodeSpec("mcap_recorder", {"output": str(bag), "use_sim_time": True},
-                                                       list(topics)))
-
-        def subscribed() -> bool:
-            # the recorder has subscribed to every topic (but those published only once the phase runs)
-            done = all(any(info.node_name == RECORDER_NODE for info in node.get_subscriptions_info_by_topic(t))
-                       for t in topics if t not in LATE_TOPICS)
-            if not done:
-                self._commands.publish(Float64MultiArray(data=[0.0] * 7))
-            return done
-
-        if not self.client.spin_until(subscribed, 60.0):
-            _log(f"warning: mcap_recorder {name} did not subscribe to every topic within 60 s")
+        before = {t: self.client.node.count_subscribers(t) for t in topics}
+        self.supervisor.start(f"mcap_{name}", NodeSpec("mcap_recorder", {"output": str(bag)}, list(topics)))
+        # subscribed once every topic that has publishers has one more subscriber
+        self.client.spin_until(lambda: all(self.client.node.count_subscribers(t) > before[t] for t in topics
+                                           if self.client.node.count_publishers(t)), 30.0)
         return f"mcap_{name}", bag
 
     def teach(self, scenarios: Sequence[str]) -> None:
@@ -254,8 +214,7 @@ def analyse_run(scenario: str, bag: Path, robot: PandaModel) -> tuple[RunResult,
     score = score_pick_and_place(status_t, [s["held"] for s in status], [s["box"] for s in status], height,
                                  grasp, release)
     result = RunResult(scenario, score.grasp, score.place, float(end - start), effort, error, str(bag))
-    return result, {"t": t_run - start, "ee": ee_run, "t_ref": t_ref - start, "ref": ref,
-                    "window": (start - 1.0, end + 1.0)}
+    return result, {"t": t_run - start, "ee": ee_run, "t_ref": t_ref - start, "ref": ref}
 
 
 def plot_run(result: RunResult, series: dict, path: Path) -> None:
@@ -286,13 +245,8 @@ def _after_reset(samples: list[tuple[float, object]]) -> list[tuple[float, objec
     return samples[jumps[-1]:] if jumps else samples
 
 
-def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0,
-               window: tuple[float, float] | None = None) -> Path | None:
-    """A GIF of a run, replayed kinematically from its bag into the scene (None without OSMesa).
-
-    ``window``: the run's stamps (s) to render (a run's bag begins with the state before the sim's
-    reset); without it, the samples after the last jump back of the stamps in the bag's order.
-    """
+def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path | None:
+    """A GIF of a run, replayed kinematically from its bag into the scene (None without OSMesa)."""
     from sim_bridge.render import render_replay, rendering_available
     available, why = rendering_available()
     if not available:
@@ -304,15 +258,7 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0,
             joints.append((stamp_seconds(message.header), np.array(message.position)))
         else:
             drills.append((stamp_seconds(message.header), pose_from_msg(message.pose)))
-    if window is None:
-        joints, drills = _after_reset(joints), _after_reset(drills)
-    else:
-        joints, drills = ([s for s in samples if window[0] <= s[0] <= window[1]] for samples in (joints, drills))
-        joints.sort(key=lambda s: s[0])
-        drills.sort(key=lambda s: s[0])
-    if not joints or not drills:
-        _log(f"no render: {bag} holds no joint states or drill poses in the run's window")
-        return None
+    joints, drills = _after_reset(joints), _after_reset(drills)
     drill_times = np.array([t for t, _ in drills])
 
     def samples():
@@ -323,20 +269,18 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0,
 
 
 def run_demo(out: Path, teach_scenarios: Sequence[str] = TEACH_SCENARIOS, runs: Sequence[str] = RUN_SCENARIOS,
-             teach_seed: int = 0, sim_seed: int = 0, render: bool = True, components: int = 2,
-             viewer_port: int | None = None) -> list[RunResult]:
+             teach_seed: int = 0, sim_seed: int = 0, render: bool = True, components: int = 2) -> list[RunResult]:
     """The whole demo (see the module docstring); returns the scored runs.
 
     ``components``: mixture components of the learner; the demonstration presets alternate
-    the two boxes, so the default six demonstrations need two (eq. 4). ``viewer_port``: also
-    run the live view (kp_viewer) on that port.
+    the two boxes, so the default six demonstrations need two (eq. 4).
     """
     if out.exists():
         shutil.rmtree(out)
     for folder in ("demos", "bags", "logs", "plots", "render"):
         (out / folder).mkdir(parents=True)
     started = time.monotonic()
-    demo = Demo(out, teach_seed, sim_seed, components, viewer_port)
+    demo = Demo(out, teach_seed, sim_seed, components)
     results = []
     try:
         demo.teach(teach_scenarios)
@@ -352,14 +296,13 @@ def run_demo(out: Path, teach_scenarios: Sequence[str] = TEACH_SCENARIOS, runs: 
         plot_run(result, series, out / "plots" / f"{scenario}.png")
         results.append(result)
         if render:
-            render_run(scenario, bag, out / "render" / f"{scenario}.gif", window=series["window"])
+            render_run(scenario, bag, out / "render" / f"{scenario}.gif")
     (out / "summary.json").write_text(json.dumps([asdict(r) for r in results], indent=1) + "\n")
     print(f"\n{'run':10s} {'grasp':>6s} {'place':>6s} {'duration':>9s} {'effort e':>9s} {'max error':>10s}")
     for r in results:
         print(f"{r.scenario:10s} {str(r.grasp_success):>6s} {str(r.place_success):>6s} {r.duration_s:8.2f}s "
               f"{r.effort:9.4f} {r.max_tracking_error_m * 1e3:8.1f}mm")
     _log(f"done in {time.monotonic() - started:.0f} s; outputs in {out}")
-    _log(f"bags in {out / 'bags'}: open one in Foxglove (Open local file) with the layout docs/foxglove/kp_promp.json")
     return results
 
 
@@ -371,14 +314,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="teaching style and sim seed")
     parser.add_argument("--components", type=int, default=2, help="mixture components of the learner")
     parser.add_argument("--no-render", action="store_true")
-    parser.add_argument("--viewer", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                        help="also run the live view for Foxglove (kp_viewer) on PORT (default 8765)")
     args = parser.parse_args(argv)
     from kp_promp.runtime import single_threaded_blas
     _blas = single_threaded_blas()  # noqa: F841
     try:
-        run_demo(args.out, args.teach, args.runs, args.seed, args.seed, not args.no_render, args.components,
-                 args.viewer)
+        run_demo(args.out, args.teach, args.runs, args.seed, args.seed, not args.no_render, args.components)
     except (RuntimeError, TimeoutError) as error:
         print(f"demo failed: {error}", file=sys.stderr)
         return 1

@@ -1,54 +1,61 @@
-"""Derived channels: what Foxglove needs to draw the robot, the objects and the skill, from what we record.
+"""Derived channels: what Foxglove (or RViz) needs to draw the robot, the objects and the skill.
 
-Every bag the package records, and the live view (:mod:`kp_promp.ros.viewer`), also carry these
-channels, derived from the recorded messages as they arrive (:class:`DerivedChannels`), as ROS 2
-messages of their standard types with ``ros2msg`` schemas:
+Every bag the package records (:mod:`kp_promp.ros.mcap_recorder`, parameter ``derived_channels``,
+default on) and the live view (:mod:`kp_promp.ros.viewer`) also carry these channels, derived from
+the recorded messages as they arrive (:class:`DerivedChannels`), as ROS 2 messages of their
+standard types with ``ros2msg`` schemas. Topics are those of the recorder's namespace ``ns``
+(``""`` in the root); ``/tf`` and ``/tf_static`` are global, as tf2 has them:
 
-- ``/tf`` (tf2_msgs/msg/TFMessage; tf2's QoS: reliable, volatile, keep last 100): from
-  ``/joint_states`` every moving joint of the arm and the fingers (Pinocchio's forward kinematics,
-  :func:`kp_promp.robot.link_kinematics`), every ``tf_divider``-th joint state of a new stamp; from
-  ``/<frame>/pose`` (``/drill/pose``) the frame in ``panda_link0``.
+- ``/tf`` (tf2_msgs/msg/TFMessage; tf2_ros's QoS: reliable, volatile, keep last 100): from
+  ``ns/joint_states`` every moving joint of the arm and the fingers (Pinocchio's forward
+  kinematics, :func:`kp_promp.robot.link_kinematics`), every ``tf_divider``-th joint state of a
+  new header stamp; from ``ns/<frame>/pose`` (``drill/pose``) the frame ``<frame>`` in the pose's
+  frame (``panda_link0``).
 - ``/tf_static`` (TFMessage, latched: reliable, transient local, keep last 1): the URDF's fixed joints.
-- ``/robot_description`` (std_msgs/msg/String, latched): the URDF (:func:`robot_description`).
-- ``/kp_viz/scene`` (visualization_msgs/msg/MarkerArray, latched): the table, the boxes T1 and T2 (in
-  ``panda_link0``) and the drill's parts (in the ``drill`` frame, frame-locked).
-- ``/kp_viz/model`` (MarkerArray, latched): from ``/kp_learner/model`` and the frames' poses, the
-  key positions (coloured by gripper state, numbered), their 2-sigma ellipsoids, the mean path and
-  its 2-sigma tube (:meth:`kp_promp.model.KPModel.predict`, ``trajectory_distribution``).
-- ``/kp_viz/key_positions`` (MarkerArray, latched): from ``/kp_recorder/key_positions``, numbered
-  spheres of the demonstration being taught.
-- ``/kp_viz/tracking_error`` (geometry_msgs/msg/Vector3Stamped, reliable, keep last 10): from
-  ``/kp_controller/reference`` and the joint state of the same stamp, TCP minus reference (m).
+- ``ns/robot_description`` (std_msgs/msg/String, latched): the URDF (:func:`robot_description`).
+- ``ns/kp_viz/scene`` (visualization_msgs/msg/MarkerArray, latched): the table, the boxes T1 and T2
+  (in ``panda_link0``) and the drill's parts (in the ``drill`` frame, frame-locked).
+- ``ns/kp_viz/model`` (MarkerArray, latched): from ``ns/kp_learner/model`` and the frames' poses,
+  the key positions (coloured by gripper state, numbered), their 2-sigma ellipsoids, the mean path
+  and its 2-sigma tube (eq. 5: :meth:`kp_promp.model.KPModel.trajectory_distribution`).
+- ``ns/kp_viz/key_positions`` (MarkerArray, latched): from ``ns/kp_recorder/key_positions``,
+  numbered spheres of the demonstration being taught.
+- ``ns/kp_viz/tracking_error`` (geometry_msgs/msg/Vector3Stamped, reliable, keep last 10): from
+  ``ns/kp_controller/reference`` and the joint state of the same header stamp, TCP minus
+  reference (m), for a plot.
 
-Stamps: every derived message carries its source's header stamp (the static ones, and the model's
-markers, the latest source stamp seen); its log time is its source's log time. With the demo's
-recorders on ``use_sim_time`` both are sim time. The static channels are written again every
-``static_period`` of log time, so that a reader seeking into a long bag finds them.
+One clock (a decision): a derived message is stamped with the log time of the message it comes
+from (the static ones and the markers with the log time they are written at), and logged at that
+time. In a bag, the 3D panel then looks every transform up on the clock it plays by, whatever
+clock the sources' stamps are on: the sim's stamps are sim time, which starts again at 0 at every
+reset of the sim (a teaching bag holds several), while log times run on. The recorded messages
+themselves are kept as they arrived, stamps included (as rosbag2 keeps them). The sources' header
+stamps still pair what belongs together (a reference with its joint state; a republished joint
+state of a waiting lockstep sim is recognised by its unchanged stamp and not drawn again).
 
-Serialization: ``tf2_msgs`` has no Python wheel on PyPI, so every derived message is built and
-serialized to CDR with the maintained ``rosbags`` type store for ROS 2 Jazzy (one serializer for
-all of them; it is also several times faster than rclpy's for the tube's thousands of points).
-Recorded messages are read with rclpy's own type support (what the middleware wrote). The
-schemas are the ros2msg texts rosbag2 writes (:func:`kp_promp.ros.bag.checked_definition`: the
-installed interface files, else the committed ``msg_schemas/`` texts, which hold
-``tf2_msgs/msg/TFMessage``), the type hashes REP-2011's, computed by ``rosbags``.
+Serialization: ``tf2_msgs`` has no Python wheel, so every derived message is built as plain data
+and serialized to CDR from its ros2msg text by mcap_ros2's encoder (one serializer for all of them;
+byte-identical to rclpy's for the installed types, tested), from the schemas rosbag2 writes
+(:func:`kp_promp.ros.bag.checked_definition`: the installed interface files, else the committed
+``msg_schemas/`` texts, which hold ``tf2_msgs/msg/TFMessage``). Type hashes are those of the
+installed type descriptions; ``/tf``'s is left empty (no description of TFMessage is installed),
+as rosbag2 does for a type it has no hash of.
 
-Meshes (a decision): ``package://`` URIs need a ROS package path Foxglove does not have offline.
-``/robot_description`` therefore names the example-robot-data meshes by ``file://`` paths of this
-install (``meshes="file"``, the default: Foxglove's desktop app draws the real Panda from a bag on
-this machine, and the live viewer also serves those files as assets), or, for a bag to be opened
-elsewhere or in a browser, replaces every mesh by the bounding box of the link's collision mesh
-(``meshes="box"``: coarse, but it draws anywhere); ``meshes="package"`` keeps the URDF as it is.
+Meshes (a decision): ``package://`` URIs need a ROS package path that Foxglove does not have for a
+bag. The bags' ``robot_description`` therefore names the example-robot-data meshes by ``file://``
+paths of this install (``meshes="file"``: Foxglove's desktop app on this machine draws the real
+Panda), or replaces every mesh by the bounding box of the link's collision mesh (``meshes="box"``:
+coarse, but it draws anywhere); ``meshes="package"`` keeps the URDF as it is (the live viewer's
+default: it serves the meshes itself, :func:`mesh_file`).
 
-Sinks: :class:`DerivedChannels` writes to a :class:`BagWriter` (wrapped in :class:`BagSink`) or to
-anything with ``add(topic, type_name, qos, type_hash)`` and ``write(topic, data, log_time)`` (the
-viewer's Foxglove channels). A topic the writer records already (a robot_state_publisher's /tf, say)
-is not derived: the recorded one wins, with one warning. Bad input is warned about (throttled) and
-never raises.
+A full ROS 2 install would have ``robot_state_publisher`` publish ``/tf``, ``/tf_static`` and
+``robot_description`` live; a recorder there is run with ``derived_channels:=false`` and records
+those topics from the graph. Here a topic the sink records already is not derived (the recorded
+one wins, with one warning). Bad input is warned about (throttled) and never raises.
 
 In the recorder::
 
-    derived = DerivedChannels(writer, logger=node.get_logger())
+    derived = DerivedChannels(BagSink(writer), logger=node.get_logger())
     ...
     derived.on_message(topic, cdr_bytes, log_time)     # for every message written
 """
@@ -64,7 +71,7 @@ import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -74,18 +81,12 @@ from rclpy.serialization import deserialize_message
 from kp_promp import quaternion as quat
 from kp_promp.model import KPModel
 from kp_promp.robot import BASE_FRAME, PandaModel, link_kinematics, panda_description_dir, panda_urdf_path
-from kp_promp.ros.bag import BagWriter, message_class
+from kp_promp.ros.bag import BagWriter, checked_definition, message_class, type_hash
 from kp_promp.ros.common import LATCHED, RELIABLE
 from kp_promp.transforms import Pose
 
-__all__ = ["BagSink", "DERIVED_TOPICS", "DerivedChannels", "SCENE_BOXES", "SceneBox", "robot_description",
-           "serialize", "sigma_tube", "typestore"]
-
-TF, TF_STATIC, ROBOT_DESCRIPTION = "/tf", "/tf_static", "/robot_description"
-SCENE, MODEL, KEY_POSITIONS, TRACKING_ERROR = "/kp_viz/scene", "/kp_viz/model", "/kp_viz/key_positions", \
-    "/kp_viz/tracking_error"
-#: Every topic :class:`DerivedChannels` writes (a recorder does not record these from the graph).
-DERIVED_TOPICS = frozenset({TF, TF_STATIC, ROBOT_DESCRIPTION, SCENE, MODEL, KEY_POSITIONS, TRACKING_ERROR})
+__all__ = ["BagSink", "DerivedChannels", "MESHES", "SCENE_BOXES", "SceneBox", "derived_topics", "encode", "mesh_file",
+           "robot_description", "sigma_tube"]
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
@@ -96,12 +97,20 @@ VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 #: StaticBroadcasterQoS and robot_state_publisher's description are (reliable, transient local, keep last 1).
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE)
-LATCHED_QOS, EVENT_QOS = LATCHED, RELIABLE
 
 # the Marker constants of visualization_msgs/msg/Marker
 CUBE, SPHERE, LINE_STRIP, TEXT, TRIANGLE_LIST = 1, 2, 4, 9, 11
 DELETEALL = 3
 OPEN_COLOR, CLOSED_COLOR = (0.20, 0.75, 0.30, 1.0), (0.85, 0.20, 0.20, 1.0)
+#: The ways :func:`robot_description` names the meshes.
+MESHES = ("file", "box", "package")
+
+
+def derived_topics(ns: str = "") -> dict[str, str]:
+    """Role -> topic of every channel :class:`DerivedChannels` writes, in namespace ``ns`` (``""`` or ``/a/b``)."""
+    return {"tf": "/tf", "tf_static": "/tf_static", "robot_description": f"{ns}/robot_description",
+            "scene": f"{ns}/kp_viz/scene", "model": f"{ns}/kp_viz/model",
+            "key_positions": f"{ns}/kp_viz/key_positions", "tracking_error": f"{ns}/kp_viz/tracking_error"}
 
 
 # -- the scene ------------------------------------------------------------------------------
@@ -148,126 +157,70 @@ SCENE_BOXES: tuple[SceneBox, ...] = (
 )
 
 
-# -- messages (rosbags' type store) ---------------------------------------------------------
-
-@lru_cache(maxsize=1)
-def typestore():
-    """The ``rosbags`` type store of ROS 2 Jazzy (message classes, CDR, REP-2011 hashes)."""
-    from rosbags.typesys import Stores, get_typestore
-    return get_typestore(Stores.ROS2_JAZZY)
-
+# -- messages (plain data, mcap_ros2's CDR encoder) -------------------------------------------
 
 @lru_cache(maxsize=None)
-def type_hash(type_name: str) -> str:
-    """REP-2011 ``RIHS01_...`` hash of a type (rosbags computes it from the type's description)."""
-    return typestore().hash_rihs01(type_name)
+def _encoder(type_name: str) -> Callable[[Any], bytes]:
+    from mcap_ros2._dynamic import serialize_dynamic
+    return serialize_dynamic(type_name, checked_definition(type_name).text)[type_name]
 
 
-def serialize(message: Any, type_name: str) -> bytes:
-    """CDR bytes (little endian, with the encapsulation header) of a rosbags message."""
-    return bytes(typestore().serialize_cdr(message, type_name))
+def encode(message: Mapping[str, Any], type_name: str) -> bytes:
+    """CDR bytes (little endian, with the encapsulation header) of ``message``, plain data of ``type_name``.
+
+    Fields left out take their defaults (zeros, empty strings and sequences).
+    """
+    return _encoder(type_name)(message)
 
 
-def _types():
-    return typestore().types
-
-
-def _time(ns: int):
+def _time(ns: int) -> dict:
     sec, nanosec = divmod(int(ns), 1_000_000_000)
-    return _types()["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+    return {"sec": sec, "nanosec": nanosec}
 
 
-def _header(ns: int, frame: str):
-    return _types()["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame)
+def _header(ns: int, frame: str) -> dict:
+    return {"stamp": _time(ns), "frame_id": frame}
 
 
-def _point(xyz: Iterable[float]):
-    x, y, z = (float(v) for v in xyz)
-    return _types()["geometry_msgs/msg/Point"](x=x, y=y, z=z)
+def _xyz(values: ArrayLike) -> dict:
+    x, y, z = (float(v) for v in values)
+    return {"x": x, "y": y, "z": z}
 
 
-def _quaternion(xyzw: Iterable[float]):
-    x, y, z, w = (float(v) for v in xyzw)
-    return _types()["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
-
-
-def _vector3(xyz: Iterable[float]):
-    x, y, z = (float(v) for v in xyz)
-    return _types()["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)
+def _xyzw(values: ArrayLike) -> dict:
+    x, y, z, w = (float(v) for v in values)
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def _quaternion_of(rotation: ArrayLike) -> NDArray:
-    """A quaternion (x, y, z, w) as it is, or of a rotation matrix (Pinocchio's, a few us)."""
+    """A quaternion (x, y, z, w) as it is, or of a rotation matrix (3, 3)."""
     rotation = np.asarray(rotation, dtype=float)
-    if rotation.shape != (3, 3):
-        return rotation
-    import pinocchio as pin
-    return pin.Quaternion(rotation).coeffs()
-
-
-_TF_TEMPLATES: dict[tuple[tuple[str, str], ...], Any] = {}  # frame pairs -> a TFMessage to fill in
-
-
-def _tf_template(pairs: tuple[tuple[str, str], ...]) -> Any:
-    """A TFMessage of these (parent, child) pairs, made once and filled in for each message.
-
-    Building the rosbags message objects costs several times their serialization; the arm's pairs
-    never change, so one message is kept per set of pairs and its numbers overwritten.
-    """
-    message = _TF_TEMPLATES.get(pairs)
-    if message is None:
-        types = _types()
-        stamped, transform = types["geometry_msgs/msg/TransformStamped"], types["geometry_msgs/msg/Transform"]
-        messages = [stamped(header=_header(0, parent), child_frame_id=child,
-                            transform=transform(translation=_vector3((0, 0, 0)), rotation=_quaternion((0, 0, 0, 1))))
-                    for parent, child in pairs]
-        message = types[TF_MESSAGE](transforms=messages)
-        if len(_TF_TEMPLATES) < 64:
-            _TF_TEMPLATES[pairs] = message
-    return message
+    return quat.from_matrix(rotation) if rotation.shape == (3, 3) else rotation
 
 
 def _tf_message(transforms: Sequence[tuple[str, str, NDArray, NDArray]], ns: int) -> bytes:
     """TFMessage of ``(parent, child, translation (3,), quaternion (4,) or rotation (3, 3))``, all stamped ``ns``."""
-    rotations = [_quaternion_of(r) for *_, r in transforms]
-    message = _tf_template(tuple((parent, child) for parent, child, *_ in transforms))
-    sec, nanosec = divmod(int(ns), 1_000_000_000)
-    for stamped, (_, _, translation, _), q in zip(message.transforms, transforms, rotations):
-        stamped.header.stamp.sec, stamped.header.stamp.nanosec = sec, nanosec
-        t, r = stamped.transform.translation, stamped.transform.rotation
-        t.x, t.y, t.z = (float(v) for v in translation)
-        r.x, r.y, r.z, r.w = (float(v) for v in q)
-    return serialize(message, TF_MESSAGE)
+    return encode({"transforms": [{"header": _header(ns, parent), "child_frame_id": child,
+                                   "transform": {"translation": _xyz(translation),
+                                                 "rotation": _xyzw(_quaternion_of(rotation))}}
+                                  for parent, child, translation, rotation in transforms]}, TF_MESSAGE)
 
 
 def _marker(ns: str, marker_id: int, kind: int, frame: str, stamp: int, *, position=(0.0, 0.0, 0.0),
             orientation=(0.0, 0.0, 0.0, 1.0), scale=(1.0, 1.0, 1.0), color=(1.0, 1.0, 1.0, 1.0),
-            points: NDArray | None = None, text: str = "", frame_locked: bool = False, action: int = 0):
-    types = _types()
+            points: NDArray | None = None, text: str = "", frame_locked: bool = False, action: int = 0) -> dict:
     r, g, b, a = (float(c) for c in color)
-    point = types["geometry_msgs/msg/Point"]
-    empty = np.zeros(0, dtype=np.uint8)
-    return types["visualization_msgs/msg/Marker"](
-        header=_header(stamp, frame), ns=ns, id=marker_id, type=kind, action=action,
-        pose=types["geometry_msgs/msg/Pose"](position=_point(position), orientation=_quaternion(orientation)),
-        scale=_vector3(scale), color=types["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a),
-        lifetime=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=frame_locked,
-        points=[] if points is None else [point(x=x, y=y, z=z) for x, y, z in np.asarray(points, float).tolist()],
-        colors=[], texture_resource="",
-        texture=types["sensor_msgs/msg/CompressedImage"](header=_header(0, ""), format="", data=empty),
-        uv_coordinates=[], text=text, mesh_resource="",
-        mesh_file=types["visualization_msgs/msg/MeshFile"](filename="", data=empty),
-        mesh_use_embedded_materials=False)
+    return {"header": _header(stamp, frame), "ns": ns, "id": marker_id, "type": kind, "action": action,
+            "pose": {"position": _xyz(position), "orientation": _xyzw(orientation)}, "scale": _xyz(scale),
+            "color": {"r": r, "g": g, "b": b, "a": a}, "frame_locked": frame_locked, "text": text,
+            "points": [] if points is None else [{"x": x, "y": y, "z": z}
+                                                 for x, y, z in np.asarray(points, float).tolist()]}
 
 
-def _marker_array(markers: Sequence[Any], stamp: int, frame: str = BASE_FRAME) -> bytes:
+def _marker_array(markers: Sequence[dict], stamp: int, frame: str = BASE_FRAME) -> bytes:
     """A MarkerArray that first deletes every earlier marker of the topic (DELETEALL), then adds ``markers``."""
     clear = _marker("", 0, CUBE, frame, stamp, action=DELETEALL)
-    return serialize(_types()[MARKER_ARRAY](markers=[clear, *markers]), MARKER_ARRAY)
-
-
-def _string(text: str) -> bytes:
-    return serialize(_types()[STRING](data=text), STRING)
+    return encode({"markers": [clear, *markers]}, MARKER_ARRAY)
 
 
 # -- geometry -------------------------------------------------------------------------------
@@ -319,8 +272,6 @@ def sigma_tube(mean: ArrayLike, covariance: ArrayLike, sigmas: float = 2.0, side
     c, d = rings[1:], np.roll(rings[1:], -1, axis=1)
     return np.stack([a, b, d, a, d, c], axis=2).reshape(-1, 3)
 
-
-# -- the robot description -------------------------------------------------------------------
 
 _PACKAGE_URI = re.compile(r"package://example-robot-data/")
 
@@ -381,8 +332,8 @@ def robot_description(meshes: str = "file", urdf: str | None = None) -> str:
     urdf : str, optional
         A URDF text; default the bundled Panda's.
     """
-    if meshes not in ("file", "box", "package"):
-        raise ValueError(f"meshes must be file, box or package, not {meshes!r}")
+    if meshes not in MESHES:
+        raise ValueError(f"meshes must be one of {', '.join(MESHES)}, not {meshes!r}")
     text = panda_urdf_path().read_text(encoding="utf-8") if urdf is None else urdf
     share = panda_description_dir().parents[1]  # .../share/example-robot-data: the package's folder
     if meshes == "file":
@@ -424,8 +375,8 @@ class BagSink:
     def has(self, topic: str) -> bool:
         return topic in self.writer.topics
 
-    def add(self, topic: str, type_name: str, qos: QoSProfile, topic_type_hash: str) -> None:
-        self.writer.add_topic(topic, type_name, [qos], topic_type_hash)
+    def add(self, topic: str, type_name: str, qos: QoSProfile) -> None:
+        self.writer.add_topic(topic, type_name, [qos], type_hash(type_name))
 
     def write(self, topic: str, data: bytes, log_time: int) -> None:
         self.writer.write(topic, data, log_time)
@@ -469,45 +420,49 @@ class DerivedChannels:
 
     Parameters
     ----------
-    sink : BagWriter or sink
-        Where the derived messages go: a :class:`BagWriter` (wrapped in :class:`BagSink`) or an
-        object with ``has``, ``add`` and ``write`` as :class:`BagSink`'s.
+    sink : BagSink or sink
+        Where the derived messages go: an object with ``has(topic)``, ``add(topic, type_name, qos)``
+        and ``write(topic, data, log_time)`` as :class:`BagSink`'s.
     logger : object with ``warning``, optional
         Where bad input and skipped topics are reported (rclpy or ``logging``), throttled.
+    ns : str
+        The namespace of the input and output topics (``""``: the root; else ``/name``).
     tf_divider : int
         ``/tf`` of the arm every n-th joint state of a new stamp (1: at the joint-state rate;
         10: 100 Hz of the 1 kHz sim, as the controller's reference).
     frames : sequence of str
-        Task frames whose ``/<frame>/pose`` becomes the transform ``panda_link0`` -> ``<frame>``.
+        Task frames whose ``ns/<frame>/pose`` becomes a transform to the frame ``<frame>``.
     meshes : {"file", "box", "package"}
-        Mesh URIs of ``/robot_description`` (:func:`robot_description`).
+        Mesh URIs of ``robot_description`` (:func:`robot_description`).
     static_period : float
-        Seconds of log time after which the static channels are written again (0: once).
+        Seconds of log time after which the static channels are written again, so that a reader
+        that starts in the middle of a long bag finds them (0: once).
     model_period, model_distance, model_angle : float
         The model's markers follow the frames' poses: recomputed when a frame moved more than
         ``model_distance`` (m) or ``model_angle`` (rad), at most every ``model_period`` s of log
         time, and frozen while the controller holds the object (``gripper`` ``close`` until the
-        next ``started``).
+        next ``started``), as the controller stops using the pose then.
     path_samples, tube_sides : int
         Resolution of the mean path and of the 2-sigma tube.
     """
 
-    JOINT_STATES, MODEL_TOPIC = "/joint_states", "/kp_learner/model"
-    KEYS_TOPIC, REFERENCE_TOPIC, EVENTS_TOPIC = ("/kp_recorder/key_positions", "/kp_controller/reference",
-                                                 "/kp_controller/events")
-    TOPICS = DERIVED_TOPICS
-
-    def __init__(self, sink: Any, *, logger: Any = None, tf_divider: int = 10, frames: Sequence[str] = ("drill",),
-                 meshes: str = "file", static_period: float = 10.0, model_period: float = 0.5,
-                 model_distance: float = 0.01, model_angle: float = 0.05, path_samples: int = 60,
-                 tube_sides: int = 12):
+    def __init__(self, sink: Any, *, logger: Any = None, ns: str = "", tf_divider: int = 10,
+                 frames: Sequence[str] = ("drill",), meshes: str = "file", static_period: float = 10.0,
+                 model_period: float = 0.5, model_distance: float = 0.01, model_angle: float = 0.05,
+                 path_samples: int = 60, tube_sides: int = 12):
         if tf_divider < 1:
             raise ValueError(f"tf_divider must be >= 1, got {tf_divider}")
-        self.sink = BagSink(sink) if isinstance(sink, BagWriter) else sink
+        if ns and (not ns.startswith("/") or ns.endswith("/")):
+            raise ValueError(f"ns must be empty or /name, got {ns!r}")
+        self.sink = sink
         self._log = _Throttle(logger)
         self.tf_divider = int(tf_divider)
-        self.frames = tuple(frames)
-        self._pose_topics = {f"/{frame}/pose": frame for frame in self.frames}
+        self.topics = derived_topics(ns)
+        self._inputs = {f"{ns}/joint_states": self._on_joint_state, f"{ns}/kp_learner/model": self._on_model,
+                        f"{ns}/kp_recorder/key_positions": self._on_keys,
+                        f"{ns}/kp_controller/reference": self._on_reference,
+                        f"{ns}/kp_controller/events": self._on_event}
+        self._pose_topics = {f"{ns}/{frame}/pose": frame for frame in frames}
         self.description = robot_description(meshes)
         self._joints, self._fixed, self._transforms = link_kinematics()
         self._robot: PandaModel | None = None
@@ -516,16 +471,20 @@ class DerivedChannels:
         self.path_samples, self.tube_sides = int(path_samples), int(tube_sides)
         self._added: dict[str, bool] = {}  # topic -> derived (False: the sink records it already)
         self._static_written: int | None = None  # log time of the last static channels
-        self._stamp: int | None = None  # the latest source header stamp
         self._joint_count = 0
         self._last_joint_stamp: int | None = None
-        self._recent_states: dict[int, Any] = {}  # stamp -> joint state (bytes or message), the last 64
+        self._recent_states: dict[int, Any] = {}  # header stamp -> joint state (bytes or message), the last 64
         self._poses: dict[str, Pose] = {}
         self._model: KPModel | None = None
         self._model_poses: dict[str, Pose] | None = None  # the poses the model markers were computed for
         self._model_time: int | None = None
         self._model_dirty = False
         self._holding = False
+
+    @property
+    def inputs(self) -> frozenset[str]:
+        """The topics it reads (a recorder records them for it)."""
+        return frozenset(self._inputs) | frozenset(self._pose_topics)
 
     # -- output ------------------------------------------------------------------------------
 
@@ -535,25 +494,27 @@ class DerivedChannels:
         if derived is None:
             derived = not self.sink.has(topic)
             if derived:
-                self.sink.add(topic, type_name, qos, type_hash(type_name))
+                self.sink.add(topic, type_name, qos)
             elif self._log.logger is not None:
                 self._log.logger.warning(f"{topic} is recorded from the graph: not deriving it")
             self._added[topic] = derived
         return derived
 
-    def _write(self, topic: str, type_name: str, qos: QoSProfile, build, log_time: int) -> None:
+    def _write(self, role: str, type_name: str, qos: QoSProfile, build: Callable[[], bytes], log_time: int) -> None:
+        topic = self.topics[role]
         if self._ready(topic, type_name, qos):
             self.sink.write(topic, build(), log_time)
 
     def write_static(self, log_time: int) -> None:
         """Write the static channels (description, fixed joints, scene) now; on_message does at the first message."""
-        stamp = log_time if self._stamp is None else self._stamp
-        self._write(ROBOT_DESCRIPTION, STRING, LATCHED_QOS, lambda: _string(self.description), log_time)
-        self._write(TF_STATIC, TF_MESSAGE, LATCHED_QOS, lambda: _tf_message(self._fixed, stamp), log_time)
-        self._write(SCENE, MARKER_ARRAY, LATCHED_QOS, lambda: self._scene_markers(stamp), log_time)
+        self._write("robot_description", STRING, LATCHED, lambda: encode({"data": self.description}, STRING),
+                    log_time)
+        self._write("tf_static", TF_MESSAGE, LATCHED, lambda: _tf_message(self._fixed, log_time), log_time)
+        self._write("scene", MARKER_ARRAY, LATCHED, lambda: self._scene_markers(log_time), log_time)
         self._static_written = log_time
 
-    def _scene_markers(self, stamp: int) -> bytes:
+    @staticmethod
+    def _scene_markers(stamp: int) -> bytes:
         markers = [_marker(box.ns, k, CUBE, box.frame, stamp, position=box.center,
                            scale=tuple(2 * h for h in box.half_size), color=box.color,
                            frame_locked=box.frame != BASE_FRAME)
@@ -565,39 +526,30 @@ class DerivedChannels:
     def on_message(self, topic: str, message: Any, log_time: int) -> None:
         """Take one recorded message (CDR bytes or a ROS message) with its log time (ns).
 
-        Writes what it derives at once, with the same log time. Never raises for bad input.
+        Writes what it derives at once, stamped and logged at ``log_time``. Never raises for bad input.
         """
+        log_time = int(log_time)
         try:
-            self._on_message(topic, message, int(log_time))
-        except (ValueError, TypeError, KeyError, IndexError, AttributeError, AssertionError, struct.error) as error:
+            if self._static_written is None or (self.static_period > 0
+                                                and log_time - self._static_written >= self.static_period * 1e9):
+                self.write_static(log_time)
+            if topic in self._pose_topics:
+                self._on_pose(self._pose_topics[topic], self._decode(message, "geometry_msgs/msg/PoseStamped"),
+                              log_time)
+            elif topic in self._inputs:
+                self._inputs[topic](message, log_time)
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError, struct.error) as error:
             self._log.warn(topic, f"derived channels: ignored a message on {topic}: {type(error).__name__}: {error}")
 
-    def _decode(self, message: Any, type_name: str) -> Any:
-        """A recorded message from its CDR bytes, by rclpy (the wire's own type support: it reads what
-        rmw_fastrtps writes, e.g. the padding after an empty sequence of doubles, which rosbags refuses)."""
+    @staticmethod
+    def _decode(message: Any, type_name: str) -> Any:
+        """A recorded message from its CDR bytes, by rclpy (the wire's own type support)."""
         if isinstance(message, (bytes, bytearray, memoryview)):
             try:
                 return deserialize_message(bytes(message), message_class(type_name))
-            except RuntimeError as error:  # rclpy's RMWError
-                raise ValueError(f"not a {type_name}: {str(error).split(',')[0]}") from None
+            except Exception as error:  # rclpy raises RMWError (a RuntimeError) or worse for garbage
+                raise ValueError(f"not a {type_name}: {str(error).splitlines()[0][:120]}") from None
         return message
-
-    def _on_message(self, topic: str, message: Any, log_time: int) -> None:
-        if self._static_written is None or (self.static_period > 0
-                                            and log_time - self._static_written >= self.static_period * 1e9):
-            self.write_static(log_time)
-        if topic == self.JOINT_STATES:
-            self._on_joint_state(message, log_time)
-        elif topic in self._pose_topics:
-            self._on_pose(self._pose_topics[topic], self._decode(message, "geometry_msgs/msg/PoseStamped"), log_time)
-        elif topic == self.MODEL_TOPIC:
-            self._on_model(self._decode(message, STRING).data, log_time)
-        elif topic == self.KEYS_TOPIC:
-            self._on_keys(self._decode(message, "geometry_msgs/msg/PoseArray"), log_time)
-        elif topic == self.REFERENCE_TOPIC:
-            self._on_reference(self._decode(message, "geometry_msgs/msg/PoseStamped"), log_time)
-        elif topic == self.EVENTS_TOPIC:
-            self._on_event(self._decode(message, STRING).data, log_time)
 
     def _on_joint_state(self, message: Any, log_time: int) -> None:
         raw = isinstance(message, (bytes, bytearray, memoryview))
@@ -605,7 +557,6 @@ class DerivedChannels:
         if stamp is None:
             message = self._decode(message, "sensor_msgs/msg/JointState")
             stamp = _stamp_ns(message.header)
-        self._stamp = stamp if self._stamp is None else max(self._stamp, stamp)
         if stamp == self._last_joint_stamp:
             return  # a republished state (a waiting lockstep sim): nothing moved
         self._last_joint_stamp = stamp
@@ -616,7 +567,7 @@ class DerivedChannels:
         if (self._joint_count - 1) % self.tf_divider:
             return
         positions = self._positions(self._decode(message, "sensor_msgs/msg/JointState"))
-        self._write(TF, TF_MESSAGE, TF_QOS, lambda: _tf_message(self._transforms(positions), stamp), log_time)
+        self._write("tf", TF_MESSAGE, TF_QOS, lambda: _tf_message(self._transforms(positions), log_time), log_time)
 
     @staticmethod
     def _positions(message: Any) -> dict[str, float]:
@@ -626,26 +577,24 @@ class DerivedChannels:
         return dict(zip(names, positions))
 
     def _on_pose(self, frame: str, message: Any, log_time: int) -> None:
-        stamp = _stamp_ns(message.header)
-        self._stamp = stamp if self._stamp is None else max(self._stamp, stamp)
         p, o = message.pose.position, message.pose.orientation
-        pose = Pose.create([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], f"/{frame}/pose")
+        pose = Pose.create([p.x, p.y, p.z], [o.x, o.y, o.z, o.w], f"{frame}/pose")
         parent = message.header.frame_id or BASE_FRAME
-        self._write(TF, TF_MESSAGE, TF_QOS, lambda: _tf_message([(parent, frame, pose.position, pose.orientation)],
-                                                                stamp), log_time)
+        self._write("tf", TF_MESSAGE, TF_QOS,
+                    lambda: _tf_message([(parent, frame, pose.position, pose.orientation)], log_time), log_time)
         if parent == BASE_FRAME:
             self._poses[frame] = pose
             self._update_model(log_time)
 
-    def _on_model(self, text: str, log_time: int) -> None:
-        self._model = KPModel.from_json(text, self.MODEL_TOPIC)
+    def _on_model(self, message: Any, log_time: int) -> None:
+        self._model = KPModel.from_json(self._decode(message, STRING).data, "kp_learner/model")
         self._model_dirty = True
         self._update_model(log_time)
 
-    def _on_event(self, text: str, log_time: int) -> None:
-        event = json.loads(text)
+    def _on_event(self, message: Any, log_time: int) -> None:
+        event = json.loads(self._decode(message, STRING).data)
         if not isinstance(event, dict):
-            return
+            raise ValueError("an event is a JSON object")
         if event.get("event") == "gripper" and event.get("action") == "close":
             self._holding = True
         elif event.get("event") == "started":
@@ -680,8 +629,7 @@ class DerivedChannels:
             self._model_dirty = False
             return
         poses = {f: self._poses[f] for f in model.frames if f != "base"}
-        stamp = log_time if self._stamp is None else self._stamp
-        self._write(MODEL, MARKER_ARRAY, LATCHED_QOS, lambda: self._model_markers(model, poses, stamp), log_time)
+        self._write("model", MARKER_ARRAY, LATCHED, lambda: self._model_markers(model, poses, log_time), log_time)
         self._model_poses, self._model_time, self._model_dirty = dict(self._poses), log_time, False
 
     def _model_markers(self, model: KPModel, poses: Mapping[str, Pose], stamp: int) -> bytes:
@@ -705,30 +653,29 @@ class DerivedChannels:
         return _marker_array(markers, stamp)
 
     def _on_keys(self, message: Any, log_time: int) -> None:
-        stamp = _stamp_ns(message.header)
+        message = self._decode(message, "geometry_msgs/msg/PoseArray")
         frame = message.header.frame_id or BASE_FRAME
         markers = []
         for n, pose in enumerate(message.poses):
             position = (pose.position.x, pose.position.y, pose.position.z)
-            markers += [_marker("taught_keys", n, SPHERE, frame, stamp, position=position, scale=(0.025,) * 3,
+            markers += [_marker("taught_keys", n, SPHERE, frame, log_time, position=position, scale=(0.025,) * 3,
                                 color=(0.0, 0.8, 0.9, 0.9)),
-                        _marker("taught_labels", n, TEXT, frame, stamp, position=np.add(position, [0, 0, 0.04]),
+                        _marker("taught_labels", n, TEXT, frame, log_time, position=np.add(position, [0, 0, 0.04]),
                                 scale=(0, 0, 0.03), color=(1.0, 1.0, 1.0, 1.0), text=str(n + 1))]
-        self._write(KEY_POSITIONS, MARKER_ARRAY, LATCHED_QOS, lambda: _marker_array(markers, stamp, frame), log_time)
+        self._write("key_positions", MARKER_ARRAY, LATCHED, lambda: _marker_array(markers, log_time, frame),
+                    log_time)
 
     def _on_reference(self, message: Any, log_time: int) -> None:
-        stamp = _stamp_ns(message.header)
-        state = self._recent_states.get(stamp)
+        message = self._decode(message, "geometry_msgs/msg/PoseStamped")
+        state = self._recent_states.get(_stamp_ns(message.header))
         if state is None:
             return  # no joint state of that stamp (yet): nothing to compare with
         if self._robot is None:
             self._robot = PandaModel()
         positions = self._positions(self._decode(state, "sensor_msgs/msg/JointState"))
-        q = [positions[name] for name in self._robot.names.arm_joints]
-        tcp, _ = self._robot.forward_kinematics(q)
+        tcp, _ = self._robot.forward_kinematics([positions[name] for name in self._robot.names.arm_joints])
         p = message.pose.position
         error = tcp - np.array([p.x, p.y, p.z])
-        types = _types()
-        self._write(TRACKING_ERROR, VECTOR3_STAMPED, EVENT_QOS, lambda: serialize(types[VECTOR3_STAMPED](
-            header=_header(stamp, message.header.frame_id or BASE_FRAME), vector=_vector3(error)), VECTOR3_STAMPED),
-                    log_time)
+        self._write("tracking_error", VECTOR3_STAMPED, RELIABLE, lambda: encode(
+            {"header": _header(log_time, message.header.frame_id or BASE_FRAME), "vector": _xyz(error)},
+            VECTOR3_STAMPED), log_time)

@@ -115,6 +115,10 @@ keys:
     source: rosdep/python.yaml
     ubuntu_noble:
       apt: [python3-sklearn]
+  python3-websockets:
+    source: rosdep/python.yaml
+    ubuntu_noble:
+      apt: [python3-websockets]
   python3-yaml:
     source: rosdep/python.yaml
     ubuntu_noble:
@@ -161,6 +165,12 @@ keys:
     release_version: 5.3.8-1
     ubuntu_noble:
       apt: [ros-jazzy-trajectory-msgs]
+  visualization_msgs:
+    source: jazzy/distribution.yaml
+    repository: common_interfaces
+    release_version: 5.3.8-1
+    ubuntu_noble:
+      apt: [ros-jazzy-visualization-msgs]
 not_in_rosdep:
   mcap:
     pip: mcap
@@ -187,3 +197,8 @@ not_in_rosdep:
     pip: example-robot-data
     needed_for: the Panda URDF and meshes (data, found on sys.path under cmeel.prefix; kp_promp/robot.py, sim_bridge/model.py)
     keys_looked_up: [example-robot-data, example_robot_data, python3-example-robot-data, python3-example-robot-data-pip]
+  foxglove-sdk:
+    pip: foxglove-sdk
+    needed_for: 'import foxglove (kp_promp/ros/viewer.py: the live view''s Foxglove WebSocket server); the rosdistro
+      repository foxglove-sdk releases only the C++ foxglove_bridge and foxglove_msgs'
+    keys_looked_up: [foxglove-sdk, foxglove_sdk, python3-foxglove, python3-foxglove-sdk, python3-foxglove-sdk-pip]
