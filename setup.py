@@ -34,6 +34,7 @@ setup(
             "kp_controller = kp_promp.ros.controller:main",
             "mcap_recorder = kp_promp.ros.mcap_recorder:main",
             "mcap_player = kp_promp.ros.mcap_player:main",
+            "kp_viewer = kp_promp.ros.viewer:main",
             "sim_bridge = sim_bridge.node:main",
             "sim_teacher = sim_bridge.teacher:main",
             "kp-promp-bringup = kp_promp.ros.bringup:main",

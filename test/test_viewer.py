@@ -17,7 +17,6 @@ import time
 import xml.etree.ElementTree as ElementTree
 from collections import defaultdict
 from pathlib import Path
-from urllib.parse import urlparse
 
 import numpy as np
 import pytest
@@ -29,7 +28,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from kp_promp import quaternion as quat
-from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, link_kinematics
+from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, link_kinematics, panda_description_dir
 from kp_promp.ros.common import LATCHED, RELIABLE
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -246,7 +245,9 @@ def test_live_view_streams_transforms_and_teaches_through_foxglove_services(ros,
         assets = [client.fetch_asset(mesh), client.fetch_asset("file:///etc/hostname")]
         assert client.wait(lambda: all(a in client.assets for a in assets), 10.0, robot.step)
         status, _, data = client.assets[assets[0]]
-        assert status == 0 and data == open(urlparse(mesh).path, "rb").read()
+        package = "package://example-robot-data/"  # the viewer's default: the URDF's own URIs, served by it
+        assert mesh.startswith(package)
+        assert status == 0 and data == (panda_description_dir().parents[1] / mesh[len(package):]).read_bytes()
         assert client.assets[assets[1]][0] == 1
 
         # teach from Foxglove: start a demonstration and insert a key position through the viewer
@@ -338,7 +339,8 @@ def test_the_layout_is_a_foxglove_export_of_what_the_viewer_and_the_bags_offer()
     import foxglove.layouts as fl
 
     from kp_promp.ros import viewer
-    from kp_promp.ros.visualization import DERIVED_TOPICS, typestore
+    from kp_promp.ros.bag import message_class
+    from kp_promp.ros.visualization import derived_topics
     layout = json.loads((Path(__file__).resolve().parents[1] / "docs" / "foxglove" / "kp_promp.json").read_text())
     assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
     panels = layout["configById"]
@@ -355,8 +357,8 @@ def test_the_layout_is_a_foxglove_export_of_what_the_viewer_and_the_bags_offer()
     kinds = {name.split("!")[0] for name in panels}
     assert kinds == {"3D", "Plot", "CallService", "RawMessages"}
     title = {"foxglovePanelTitle"}
-    served = set(viewer.DEFAULT_TOPICS) | DERIVED_TOPICS
-    fields = {topic: typestore().fielddefs[type_name][1] for topic, type_name in (
+    served = {f"/{topic}" for topic in viewer.DEFAULT_TOPICS} | set(derived_topics().values())
+    fields = {topic: message_class(type_name).get_fields_and_field_types() for topic, type_name in (
         ("/effort_controller/commands", "std_msgs/msg/Float64MultiArray"),
         ("/kp_viz/tracking_error", "geometry_msgs/msg/Vector3Stamped"),
         ("/kp_recorder/events", "std_msgs/msg/String"))}
@@ -383,7 +385,7 @@ def test_the_layout_is_a_foxglove_export_of_what_the_viewer_and_the_bags_offer()
             for path in config["paths"]:
                 assert set(path) <= _config_keys(fl.PlotSeries)
                 topic, field, *rest = re.fullmatch(r"(/[^.]+)\.(\w+)(?:\[(\d)\]|\.(\w))?", path["value"]).groups()
-                assert topic in served and field in dict(fields[topic]), path["value"]
+                assert topic in served and field in fields[topic], path["value"]
         elif kind == "CallService":
             assert set(config) <= _config_keys(fl.ServiceCallConfig) | title
             assert json.loads(config["requestPayload"]) == {}
@@ -391,4 +393,4 @@ def test_the_layout_is_a_foxglove_export_of_what_the_viewer_and_the_bags_offer()
         else:
             assert set(config) <= _config_keys(fl.RawMessagesConfig) | title
             assert config["topicPath"].split(".")[0] in served
-    assert services == set(viewer.DEFAULT_SERVICES)
+    assert services == {f"/{name}" for name in viewer.DEFAULT_SERVICES}

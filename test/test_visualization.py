@@ -385,29 +385,31 @@ def test_a_topic_recorded_from_the_graph_is_not_derived():
 
 
 def test_recorder_writes_the_derived_channels(ros, launch, tmp_path):
-    """The real mcap_recorder, once it carries DerivedChannels (its wiring is the lead's)."""
-    from kp_promp.ros import mcap_recorder
-    if not hasattr(mcap_recorder, "DerivedChannels"):
-        pytest.skip("mcap_recorder does not write derived channels yet")
+    """The real mcap_recorder writes the derived channels by default, and not with derived_channels:=false."""
     from sensor_msgs.msg import JointState
 
     from kp_promp.ros.common import RELIABLE
-    path = tmp_path / "recorded.mcap"
-    recorder = launch("mcap_recorder", "-o", str(path), "/joint_states")
+    paths = tmp_path / "derived.mcap", tmp_path / "plain.mcap"
+    recorders = [launch("mcap_recorder", "-o", str(paths[0]), "/joint_states"),
+                 launch("mcap_recorder", "-o", str(paths[1]), "/joint_states", "/tf", "--ros-args",
+                        "-p", "derived_channels:=false")]
     publisher = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
     names = list(link_kinematics()[0])
-    sent = []  # joint states published once the recorder subscribed
+    sent = []  # joint states published once both recorders subscribed
 
     def publish():
         state = JointState(name=names, position=[0.01 * len(sent)] * 7 + [0.02, 0.02])
         state.header.stamp.sec = len(sent) + 1
         publisher.publish(state)
-        if publisher.get_subscription_count() > 0:
+        if publisher.get_subscription_count() > 1:
             sent.append(state)
         return len(sent) > 100
 
     assert ros.spin_until(publish, 30.0)
-    assert recorder.stop() == 0, recorder.output()
-    counts = bag_summary(path).counts()
-    assert counts["/tf"] >= counts["/joint_states"] // 10 > 0 and counts["/tf_static"] >= 1
-    assert counts["/robot_description"] >= 1 and counts["/kp_viz/scene"] >= 1
+    for recorder in recorders:
+        assert recorder.stop() == 0, recorder.output()
+    counts = bag_summary(paths[0]).counts()
+    # every 10th joint state (each of a new stamp) as /tf, the static channels once (a short bag)
+    assert counts["/joint_states"] >= 100 and counts["/tf"] == math.ceil(counts["/joint_states"] / 10)
+    assert counts["/tf_static"] == counts["/robot_description"] == counts["/kp_viz/scene"] == 1
+    assert set(bag_summary(paths[1]).counts()) == {"/joint_states"}

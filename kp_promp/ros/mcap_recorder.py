@@ -19,8 +19,19 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
 - ``discovery_period`` (double, 0.5 s): how often the graph is searched for new topics.
 - ``flush_period`` (double, 5.0 s): a chunk is closed at least this often, so a crash loses at most
   that much; 0 closes chunks only when full (as rosbag2).
+- ``derived_channels`` (bool, true): also write what Foxglove and RViz need to draw the robot, the
+  objects and the skill, derived from the recorded messages (:mod:`kp_promp.ros.visualization`):
+  ``/tf`` (forward kinematics of the recorded joint states, the task frames from their poses),
+  ``/tf_static``, ``robot_description``, the scene's, the model's and the taught key positions'
+  markers and the tracking error. While it is on, topics of those names are not recorded from the
+  graph (warned once); on a full ROS 2 install with ``robot_state_publisher`` set it false and
+  record ``/tf``, ``/tf_static`` and ``robot_description`` from the graph instead.
+- ``tf_divider`` (int, 10): ``/tf`` of the arm every n-th joint state (10: 100 Hz of 1 kHz states).
+- ``robot_meshes`` (``file``): mesh URIs of the derived ``robot_description``: ``file://`` paths of
+  this install, ``box`` (boxes, drawn anywhere) or ``package`` (``package://``, unchanged).
 - ``use_sim_time``: log times are then the /clock time, and recording starts at the first /clock
-  (as ``ros2 bag record --use-sim-time``).
+  (as ``ros2 bag record --use-sim-time``). Discovery runs on a steady timer either way, so a
+  recorder also finds its topics while a lockstep sim's clock stands still.
 
 Every parameter is read-only (:data:`PARAMETER_SPECS`): the file, the selection and the
 subscriptions are set up at start-up, so a change at run time is refused rather than ignored. A
@@ -68,6 +79,7 @@ from pathlib import Path
 from typing import Sequence
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor, TimeoutException
@@ -82,6 +94,7 @@ from kp_promp.ros.bag import DEFAULT_CHUNK_SIZE, BagWriter, adapt_request_to_off
 from kp_promp.ros.node_cli import (ConfigurationError, cli_parameter_overrides, declare_tool_parameters,
                                    regex_problem, stop_on_signals, string_list_parameter)
 from kp_promp.ros.parameters import Spec
+from kp_promp.ros.visualization import MESHES, BagSink, DerivedChannels
 
 DRAIN_SECONDS = 1.0  # after a stop signal, messages already received are written for at most this long
 DRAIN_QUIET = 0.05  # ... until none has arrived for this long (a zero-timeout wait misses ready data)
@@ -107,6 +120,13 @@ PARAMETER_SPECS: dict[str, Spec] = {
                              read_only=True),
     "flush_period": Spec(5.0, "s: a chunk is closed at least this often; 0: only when full", low=0.0,
                          high=3600.0, read_only=True),
+    "derived_channels": Spec(True, "also write /tf, /tf_static, robot_description and markers derived from the "
+                                   "recorded messages (kp_promp.ros.visualization); false: record the graph's",
+                             read_only=True),
+    "tf_divider": Spec(10, "derived /tf of the arm every n-th joint state (1: every one)", low=1, high=100_000,
+                       read_only=True),
+    "robot_meshes": Spec("file", "mesh URIs of the derived robot_description: file:// paths of this install, "
+                                 "boxes, or package:// as in the URDF", choices=MESHES, read_only=True),
 }
 #: String lists without a default: unset records every topic.
 LIST_PARAMETERS = {"topics": ("topics to record; unset or empty: every discovered topic but hidden ones",
@@ -153,16 +173,23 @@ class McapRecorder(Node):
         self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
                                  compression=self.get_parameter("compression").value,
                                  chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
+        self._derived = None
+        if self.get_parameter("derived_channels").value:
+            namespace = self.get_namespace().rstrip("/")
+            self._derived = DerivedChannels(BagSink(self._writer), logger=self.get_logger(), ns=namespace,
+                                            tf_divider=self.get_parameter("tf_divider").value,
+                                            meshes=self.get_parameter("robot_meshes").value)
         self._recorded: dict[str, Subscription] = {}
         self._ignored: set[str] = set()  # topics warned about once and not recorded
         self._lost: Counter = Counter()
         self._started = time.monotonic()
         self.get_logger().info(f"Recording to {self._writer.path} "
                                f"({'all topics' if not self._topics else ', '.join(sorted(self._topics))})")
-        self._timers = [self.create_timer(self.get_parameter("discovery_period").value, self._discover)]
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # not the sim's clock, which may stand still
+        self._timers = [self.create_timer(self.get_parameter("discovery_period").value, self._discover, clock=steady)]
         flush_period = self.get_parameter("flush_period").value
         if flush_period > 0:
-            self._timers.append(self.create_timer(flush_period, self._writer.flush))
+            self._timers.append(self.create_timer(flush_period, self._writer.flush, clock=steady))
         self._discover()
 
     @property
@@ -187,7 +214,10 @@ class McapRecorder(Node):
             if topic in self._recorded:
                 self._warn_weaker_offers(topic)
             elif topic not in self._ignored and self._wanted(topic):
-                self._try_subscribe(topic, types)
+                if self._derived is not None and topic in self._derived.topics.values():
+                    self._ignore(topic, "derived_channels writes it (set derived_channels:=false to record it)")
+                else:
+                    self._try_subscribe(topic, types)
 
     def _ignore(self, topic: str, reason: str) -> None:
         self._ignored.add(topic)
@@ -237,6 +267,8 @@ class McapRecorder(Node):
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         received = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
         self._writer.write(topic, data, received, info["source_timestamp"])
+        if self._derived is not None and topic in self._derived.inputs:
+            self._derived.on_message(topic, data, received)
 
     def _on_lost(self, topic: str, event) -> None:
         self._lost[topic] += event.total_count_change

@@ -5,32 +5,36 @@ Open Foxglove, *Open connection*, *Foxglove WebSocket*, ``ws://127.0.0.1:8765`` 
 WebSocket protocol (subprotocol ``foxglove.sdk.v1``) and offers:
 
 Channels
-    * the ROS topics of ``topics`` (and ``/<frame>/pose`` of every frame), forwarded as received:
+    * the ROS topics of ``topics`` (and ``<frame>/pose`` of every frame), forwarded as received:
       the CDR bytes with the type's ros2msg schema, subscribed once a publisher appears with the QoS
       that matches its offer (latched topics stay latched); by default the joint states, the drill
       pose, the recorder's key positions and events, the learner's model and mean path, the
       controller's reference, events and torques (``/effort_controller/commands``) and the sim's
       true drill pose;
     * the derived channels of :mod:`kp_promp.ros.visualization` from the same messages: ``/tf``
-      (the arm and the fingers from ``/joint_states``, the drill from ``/drill/pose``),
-      ``/tf_static``, ``/robot_description``, the scene's, the model's (key positions, mean path,
-      2-sigma tube) and the taught key positions' markers, the tracking error.
+      (the arm and the fingers from ``joint_states``, the drill from ``drill/pose``),
+      ``/tf_static``, ``robot_description``, the scene's, the model's (key positions, mean path,
+      2-sigma tube) and the taught key positions' markers, the tracking error, each stamped with
+      the time it was received.
     A client subscribing to a latched channel gets its last message at once.
 Services
-    ``/kp_recorder/{start_demo,insert_here,finish_demo,discard_demo}``, ``/kp_learner/learn`` and
-    ``/kp_controller/{start,stop}`` (``services``): std_srvs/srv/Trigger with ros2msg schemas and CDR
+    ``kp_recorder/{start_demo,insert_here,finish_demo,discard_demo}``, ``kp_learner/learn`` and
+    ``kp_controller/{start,stop}`` (``services``): std_srvs/srv/Trigger with ros2msg schemas and CDR
     encoding, each forwarded to the ROS service of that name, so that a person can teach, learn
     and run the skill from Foxglove's service-call panel. A request that is not CDR, a ROS service
     that is not there or does not answer within ``service_timeout`` is answered with a service
     call failure that says why.
 Assets
-    The meshes ``/robot_description`` names (``file://`` and ``package://example-robot-data/``
-    under the Panda description's folder), for a Foxglove that fetches them through the server.
+    The meshes ``robot_description`` names (``package://example-robot-data/...`` by default,
+    ``meshes``; also ``file://`` paths) under the Panda description's folder, for the Foxglove app
+    or browser that fetches them through the server; nothing else is served.
 Time
     Log times are the node's clock; with ``use_sim_time`` that is sim time, as the messages'
     stamps, and the server also broadcasts it (``time`` capability), so Foxglove's clock is the sim's.
 
-The controller's phase is not published by any node (only in ``~/events``), so it is not shown.
+Names are relative to the viewer's namespace (``/tf`` and ``/tf_static`` are global, as tf2 has
+them). The controller's phase is in its events (``kp_controller/events``, a raw-message panel of the
+layout): no node publishes it as a number to plot.
 Bad input from a client (frames that are not the protocol, unknown operations, a malformed service
 request) is answered with an error status by the SDK or a service call failure; other clients are
 served on. Parameters (:data:`PARAMETER_SPECS`) are read-only: the server, its channels and services
@@ -40,6 +44,7 @@ are set up at start-up. A port in use or a bad value stops the node with ``confi
 
 from __future__ import annotations
 
+import re
 import threading
 from collections import deque
 from functools import partial
@@ -58,23 +63,26 @@ from kp_promp.ros.bag import adapt_request_to_offers, checked_definition, messag
 from kp_promp.ros.common import ThrottledLog, run_node
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
-from kp_promp.ros.visualization import DerivedChannels, mesh_file
+from kp_promp.ros.visualization import MESHES, DerivedChannels, mesh_file
 
 __all__ = ["DEFAULT_SERVICES", "DEFAULT_TOPICS", "PARAMETER_SPECS", "ViewerNode", "main"]
 
-DEFAULT_TOPICS = ["/joint_states", "/drill/pose", "/kp_recorder/key_positions", "/kp_recorder/events",
-                  "/kp_learner/model", "/kp_learner/mean_path", "/kp_controller/reference",
-                  "/kp_controller/events", "/effort_controller/commands", "/sim/drill/true_pose"]
-DEFAULT_SERVICES = ["/kp_recorder/start_demo", "/kp_recorder/insert_here", "/kp_recorder/finish_demo",
-                    "/kp_recorder/discard_demo", "/kp_learner/learn", "/kp_controller/start", "/kp_controller/stop"]
+DEFAULT_TOPICS = ["joint_states", "drill/pose", "kp_recorder/key_positions", "kp_recorder/events",
+                  "kp_learner/model", "kp_learner/mean_path", "kp_controller/reference",
+                  "kp_controller/events", "effort_controller/commands", "sim/drill/true_pose"]
+DEFAULT_SERVICES = ["kp_recorder/start_demo", "kp_recorder/insert_here", "kp_recorder/finish_demo",
+                    "kp_recorder/discard_demo", "kp_learner/learn", "kp_controller/start", "kp_controller/stop"]
 TRIGGER = "std_srvs/srv/Trigger"
 SUBSCRIPTION_DEPTH = 10
 LATCH_RESEND_PERIOD = 0.05  # s (steady): latched messages for new subscribers, sim time to the clients
 
 
+_NAME = re.compile(r"/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
 def _names_problem(names: list[str]) -> str | None:
-    bad = [n for n in names if not n.startswith("/") or n.endswith("/") or " " in n]
-    return f"{bad[0]!r} is not an absolute ROS name" if bad else None
+    bad = [n for n in names if not _NAME.fullmatch(n)]
+    return f"{bad[0]!r} is not a ROS topic or service name" if bad else None
 
 
 #: The parameters (docs/design.md, kp_viewer); config/kp_viewer.yaml holds the same defaults.
@@ -83,15 +91,15 @@ PARAMETER_SPECS: dict[str, Spec] = {
                  check=lambda v: None if v.strip() else "must name an address"),
     "port": Spec(8765, "TCP port of the server; 0: any free port (logged)", low=0, high=65535, read_only=True),
     "topics": Spec(DEFAULT_TOPICS, "ROS topics forwarded to Foxglove (and read for the derived channels)",
-                   read_only=True, check=_names_problem, constraints="absolute names"),
-    "frames": Spec(["drill"], "task frames: /<frame>/pose is forwarded and drawn as the tf frame <frame>",
+                   read_only=True, check=_names_problem, constraints="ROS names"),
+    "frames": Spec(["drill"], "task frames: <frame>/pose is forwarded and drawn as the tf frame <frame>",
                    read_only=True, check=frames_problem, constraints="names [A-Za-z_][A-Za-z0-9_]*"),
     "services": Spec(DEFAULT_SERVICES, "std_srvs/Trigger services offered as Foxglove services", read_only=True,
-                     check=_names_problem, constraints="absolute names"),
+                     check=_names_problem, constraints="ROS names"),
     "tf_divider": Spec(10, "/tf of the arm every n-th joint state (1: every one)", low=1, high=100_000,
                        read_only=True),
-    "meshes": Spec("file", "mesh URIs of /robot_description (file:// paths, boxes, or package://)",
-                   choices=("file", "box", "package"), read_only=True),
+    "meshes": Spec("package", "mesh URIs of robot_description: package:// (served by the viewer), file:// "
+                              "paths of this install, or boxes", choices=MESHES, read_only=True),
     "service_timeout": Spec(10.0, "s a forwarded service call waits for the ROS service's answer", low=0.0,
                             low_open=True, high=3600.0),
 }
@@ -110,7 +118,7 @@ class _Sink:
     def has(self, topic: str) -> bool:
         return topic in self.channels
 
-    def add(self, topic: str, type_name: str, qos: QoSProfile, topic_type_hash: str = "") -> None:
+    def add(self, topic: str, type_name: str, qos: QoSProfile) -> None:
         definition = checked_definition(type_name, self.logger)
         self.channels[topic] = foxglove.Channel(
             topic, message_encoding="cdr", context=self.context,
@@ -154,14 +162,17 @@ class ViewerNode(Node):
         self._log = ThrottledLog(self)
         self._use_sim_time = bool(value("use_sim_time"))
         frames = [f for f in value("frames") if f]
-        self._wanted = list(dict.fromkeys([*value("topics"), *(f"/{frame}/pose" for frame in frames)]))
+        resolve = partial(self.resolve_topic_name, only_expand=True)
+        self._wanted = list(dict.fromkeys(resolve(t) for t in [*value("topics"), *(f"{f}/pose" for f in frames)]))
         self._foxglove = foxglove.Context()
         self._sink = _Sink(self._foxglove, self.get_logger())
-        self._derived = DerivedChannels(self._sink, logger=self.get_logger(), tf_divider=value("tf_divider"),
-                                        frames=frames, meshes=value("meshes"), static_period=0.0)
+        self._derived = DerivedChannels(self._sink, logger=self.get_logger(), ns=self.get_namespace().rstrip("/"),
+                                        tf_divider=value("tf_divider"), frames=frames, meshes=value("meshes"),
+                                        static_period=0.0)
         self._forwarded: dict[str, Any] = {}
         self._ignored: set[str] = set()
-        self._trigger_clients = {name: self.create_client(Trigger, name) for name in value("services")}
+        services = [self.resolve_service_name(name, only_expand=True) for name in value("services")]
+        self._trigger_clients = {name: self.create_client(Trigger, name) for name in services}
         self._listener = _Listener(self._sink)
         capabilities = [Capability.Services] + ([Capability.Time] if self._use_sim_time else [])
         try:
@@ -205,6 +216,10 @@ class ViewerNode(Node):
                 self._ignored.add(topic)
                 self.get_logger().warning(f"Not forwarding {topic}: it has several types {types[topic]}")
                 continue
+            if topic in self._derived.topics.values():
+                self._ignored.add(topic)
+                self.get_logger().warning(f"Not forwarding {topic}: the viewer derives it")
+                continue
             type_name = types[topic][0]
             try:
                 msg_type = message_class(type_name)
@@ -221,7 +236,8 @@ class ViewerNode(Node):
     def _on_message(self, topic: str, data: bytes) -> None:
         log_time = self._now()
         self._sink.write(topic, data, log_time)
-        self._derived.on_message(topic, data, log_time)
+        if topic in self._derived.inputs:
+            self._derived.on_message(topic, data, log_time)
 
     def _tick(self) -> None:
         while self._listener.pending:
