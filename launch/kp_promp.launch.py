@@ -22,8 +22,9 @@ Arguments:
 - ``mode`` (``lockstep`` or ``realtime``), ``scenario``, ``seed``: the sim's; ``demo_dir``:
   the recorder's and the learner's; ``payload_mass``: the controller's (kg after a grasp).
 
-A ``viewer`` argument is reserved for the Foxglove viewer node (docs/design.md, "Planned
-interfaces"); it is declared once that node exists.
+- ``viewer`` (``false``): also start ``kp_viewer``, the live view for Foxglove (a Foxglove
+  WebSocket server on ``ws://127.0.0.1:<viewer_port>``, ``viewer_port`` 8765; the layout is
+  ``docs/foxglove/kp_promp.json``).
 """
 
 import os
@@ -56,6 +57,10 @@ def generate_launch_description():
         DeclareLaunchArgument("seed", default_value="0", description="sim seed"),
         DeclareLaunchArgument("demo_dir", default_value="demos", description="folder of the demonstrations"),
         DeclareLaunchArgument("payload_mass", default_value="1.0", description="kg carried after a grasp"),
+        DeclareLaunchArgument("viewer", default_value="false", choices=["true", "false"],
+                              description="start kp_viewer, the live view for Foxglove"),
+        DeclareLaunchArgument("viewer_port", default_value="8765",
+                              description="TCP port of kp_viewer's Foxglove WebSocket server (on 127.0.0.1)"),
     ]
     nodes = [
         Node(package=PACKAGE, executable="sim_bridge", name="sim_bridge", namespace=namespace, output="screen",
@@ -76,5 +81,10 @@ def generate_launch_description():
              parameters=[os.path.join(config, "kp_controller.yaml"),
                          {"payload_mass": ParameterValue(LaunchConfiguration("payload_mass"), value_type=float),
                           "model_topic": "kp_learner/model", "use_sim_time": use_sim_time}]),
+        Node(package=PACKAGE, executable="kp_viewer", name="kp_viewer", namespace=namespace, output="screen",
+             condition=IfCondition(LaunchConfiguration("viewer")),
+             parameters=[os.path.join(config, "kp_viewer.yaml"),
+                         {"port": ParameterValue(LaunchConfiguration("viewer_port"), value_type=int),
+                          "use_sim_time": use_sim_time}]),
     ]
     return LaunchDescription(arguments + nodes)

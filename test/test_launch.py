@@ -138,24 +138,29 @@ def console_scripts() -> set[str]:
 def test_launch_declares_its_arguments(description):
     declared = arguments(description)
     expected = {"namespace": "", "sim": "true", "use_sim_time": launch_configuration("sim"), "mode": "realtime",
-                "scenario": "demo1", "seed": "0", "demo_dir": "demos", "payload_mass": "1.0"}
+                "scenario": "demo1", "seed": "0", "demo_dir": "demos", "payload_mass": "1.0", "viewer": "false",
+                "viewer_port": "8765"}
     assert {name: a.kwargs.get("default_value") for name, a in declared.items()} == expected
     assert declared["mode"].kwargs["choices"] == ["lockstep", "realtime"]
     assert declared["sim"].kwargs["choices"] == declared["use_sim_time"].kwargs["choices"] == ["true", "false"]
+    assert declared["viewer"].kwargs["choices"] == ["true", "false"]
     assert all(a.kwargs.get("description") for a in declared.values())
 
 
-def test_viewer_argument_waits_for_the_viewer_node(description):
-    """``viewer`` is reserved for the Foxglove viewer (docs/design.md, Planned interfaces): it is
-    declared, and starts ``kp_viewer``, once setup.py has that node, and not before."""
-    has_viewer = "kp_viewer" in console_scripts()
-    assert ("viewer" in arguments(description)) == has_viewer
-    assert ("kp_viewer" in {n.kwargs["executable"] for n in nodes(description).values()}) == has_viewer
+def test_viewer_argument_starts_the_viewer_on_its_port(description):
+    """``viewer:=true`` starts ``kp_viewer`` (as ``kp-promp bringup --viewer``) with ``port`` from ``viewer_port``."""
+    viewer = nodes(description)["kp_viewer"]
+    assert viewer.kwargs["condition"] == Recorded("IfCondition", (launch_configuration("viewer"),), {})
+    assert overrides(viewer)["port"] == Recorded("ParameterValue", (launch_configuration("viewer_port"),),
+                                                 {"value_type": int})
+    assert bringup.bringup_specs(viewer_port=8765)["kp_viewer"].parameters["port"] == 8765
+    assert "kp_viewer" not in bringup.bringup_specs()
 
 
 def test_every_node_is_in_the_namespace_and_on_the_right_clock(description):
     started = nodes(description)
-    assert set(started) == set(bringup.bringup_specs()), "the launch file and kp-promp bringup start the same set"
+    assert set(started) == set(bringup.bringup_specs(viewer_port=8765)), \
+        "the launch file and kp-promp bringup start the same set"
     sim_time = Recorded("ParameterValue", (launch_configuration("use_sim_time"),), {"value_type": bool})
     for name, node in started.items():
         assert node.kwargs["package"] == "kp_promp" and node.kwargs["executable"] == name
@@ -166,13 +171,14 @@ def test_every_node_is_in_the_namespace_and_on_the_right_clock(description):
         # the sim publishes /clock and keeps its wall-clock timers; every other node follows /clock
         assert overrides(node)["use_sim_time"] == (False if name == "sim_bridge" else sim_time), name
     assert started["sim_bridge"].kwargs["condition"] == Recorded("IfCondition", (launch_configuration("sim"),), {})
-    assert all("condition" not in node.kwargs for name, node in started.items() if name != "sim_bridge")
+    assert all("condition" not in node.kwargs for name, node in started.items() if name not in ("sim_bridge",
+                                                                                                "kp_viewer"))
 
 
 def test_launch_passes_what_bringup_passes(description):
     """The same overrides and remappings as ``kp-promp bringup`` (use_sim_time aside: a launch argument)."""
     started = nodes(description)
-    for name, spec in bringup.bringup_specs().items():
+    for name, spec in bringup.bringup_specs(viewer_port=8765).items():
         node = started[name]
         assert set(overrides(node)) == set(spec.parameters), name
         assert dict(node.kwargs.get("remappings") or []) == spec.remappings, name
@@ -184,9 +190,10 @@ def test_launch_passes_what_bringup_passes(description):
 
 
 def test_bringup_sets_use_sim_time_for_every_node_but_the_sim():
-    specs = bringup.bringup_specs(record="bag.mcap")
+    specs = bringup.bringup_specs(record="bag.mcap", viewer_port=8765)
     assert {name: spec.parameters["use_sim_time"] for name, spec in specs.items()} == {
-        "sim_bridge": False, "kp_recorder": True, "kp_learner": True, "kp_controller": True, "mcap_recorder": True}
+        "sim_bridge": False, "kp_recorder": True, "kp_learner": True, "kp_controller": True, "mcap_recorder": True,
+        "kp_viewer": True}
     assert "-p" in specs["kp_controller"].ros_arguments()
     assert "use_sim_time:=true" in specs["kp_controller"].ros_arguments()
     assert "use_sim_time:=false" in specs["sim_bridge"].ros_arguments()

@@ -1,4 +1,4 @@
-"""Parameters and names of kp_recorder, kp_learner, mcap_recorder, mcap_player and sim_teacher, over real DDS.
+"""Parameters and names of kp_recorder, kp_learner, mcap_recorder, mcap_player, kp_viewer and sim_teacher, over DDS.
 
 Each node runs as its console script; the test reads and sets its parameters through the node's own
 parameter services, as ``ros2 param`` does: descriptors with ranges and read-only flags, run-time
@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from synthetic import demo_set
 from test_nodes import Publisher, call, wait_for_recorder
 
-from kp_promp.ros import learner, mcap_player, mcap_recorder, recorder
+from kp_promp.ros import learner, mcap_player, mcap_recorder, recorder, viewer
 from kp_promp.ros.bag import BagWriter
 from kp_promp.ros.common import LATCHED, RELIABLE
 from sim_bridge import teacher_node
@@ -49,6 +49,8 @@ NODES = {
     "mcap_player": ("mcap_player", lambda tmp: ["-p", f"bag:={a_bag(tmp)}", "-p", "wait_for_subscribers:=true",
                                                 "-p", "wait_timeout:=60.0", "-p", "rate:=2"],
                     mcap_player.PARAMETER_SPECS, mcap_player.LIST_PARAMETERS),
+    "kp_viewer": ("kp_viewer", lambda tmp: ["-p", "port:=0", "-p", "service_timeout:=60"], viewer.PARAMETER_SPECS,
+                  {}),
     # no sim: it waits for joint states for service_timeout
     "sim_teacher": ("sim_teacher", lambda tmp: ["-p", "service_timeout:=60"], teacher_node.PARAMETER_SPECS, {}),
 }
@@ -69,6 +71,9 @@ RUN_TIME = {
     "mcap_recorder": [("chunk_size", 1024, "read-only"), ("compression", "lz4", "read-only"),
                       ("topics", ["/a"], "read-only")],
     "mcap_player": [("rate", 1.0, "read-only"), ("remap", ["/a:=/b"], "read-only")],
+    "kp_viewer": [("port", 9000, "read-only"), ("meshes", "box", "read-only"), ("services", ["a"], "read-only"),
+                  ("service_timeout", 0.0, "must be > 0.0"), ("service_timeout", "long", "type"),
+                  ("service_timeout", 5, None)],
     "sim_teacher": [("style.dwell", [2.0, 1.0], "0 <= low <= high"), ("style.speed", 0.0, "must be > 0.0"),
                     ("style.hesitation_probability", 1.5, "out of range"), ("update_rate", 0.0, "must be > 0.0"),
                     ("scenarios", ["demo2"], "read-only"), ("seed", -1, "seed out of range"),
@@ -162,6 +167,12 @@ BAD_START_UP = [
     ("mcap_recorder", "chunk_size:=0", "chunk_size: must be >= 1, got 0"),
     ("mcap_recorder", "exclude_regex:=(", "exclude_regex: not a regular expression"),
     ("mcap_recorder", "topics:=5", "topics: expected a list of strings"),
+    ("mcap_recorder", "tf_divider:=0", "tf_divider: must be >= 1, got 0"),
+    ("mcap_recorder", "robot_meshes:=obj", "robot_meshes: must be one of file, box, package"),
+    ("kp_viewer", "port:=70000", "port: must be <= 65535"),
+    ("kp_viewer", "meshes:=obj", "meshes: must be one of file, box, package"),
+    ("kp_viewer", "topics:=['bad name']", "topics: 'bad name' is not a ROS topic or service name"),
+    ("kp_viewer", "frames:=[drill, drill]", "frames: a frame is named twice"),
     ("mcap_player", "rate:=-1.0", "rate: must be >= 0.0"),
     ("mcap_player", "max_gap:=0", "max_gap: must be > 0.0"),
     ("mcap_player", "remap:=['nope']", "remap: remap rule 'nope' is not FROM:=TO"),
@@ -239,11 +250,12 @@ def test_names_resolve_in_the_namespace(ros, launch, tmp_path):
     launch("kp_learner", "--ros-args", *namespace)
     launch("sim_teacher", "--ros-args", "-p", "service_timeout:=60", *namespace)
     launch("mcap_recorder", "-o", str(tmp_path / "ns.mcap"), "chatter", "--ros-args", *namespace)
+    launch("kp_viewer", "--ros-args", "-p", "port:=0", *namespace)
     teach = subprocess.Popen([str(VENV_BIN / "kp-promp-teach"), "--ros-args", *namespace], stdin=subprocess.PIPE,
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     graph = ros.node
     try:
-        for name in ("kp_recorder", "kp_learner", "sim_teacher", "mcap_recorder", "kp_teach"):
+        for name in ("kp_recorder", "kp_learner", "sim_teacher", "mcap_recorder", "kp_teach", "kp_viewer"):
             wait_for_node(ros, name, "/arm1")
 
         def endpoints(name, kind):
@@ -265,6 +277,9 @@ def test_names_resolve_in_the_namespace(ros, launch, tmp_path):
                                              "/arm1/sim_bridge/set_parameters"})
         assert has("kp_teach", "client", {"/arm1/kp_recorder/start_demo", "/arm1/kp_recorder/discard_demo"})
         assert has("kp_teach", "subscriber", {"/arm1/kp_recorder/events", "/arm1/kp_recorder/key_positions"})
+        assert has("kp_viewer", "client", {"/arm1/kp_recorder/insert_here", "/arm1/kp_controller/start"})
+        # the viewer subscribes to what has a publisher: the recorder's key positions and events
+        assert has("kp_viewer", "subscriber", {"/arm1/kp_recorder/key_positions", "/arm1/kp_recorder/events"})
         chatter = graph.create_publisher(String, "/arm1/chatter", RELIABLE)  # mcap_recorder's relative topic
         assert ros.spin_until(lambda: chatter.get_subscription_count() > 0, 10)
     finally:
@@ -277,3 +292,9 @@ def test_the_mcap_recorder_yaml_holds_the_node_defaults():
     defaults = {name: spec.default for name, spec in mcap_recorder.PARAMETER_SPECS.items()}
     assert document["mcap_recorder"]["ros__parameters"] == {**defaults, "use_sim_time": False}
     assert not set(mcap_recorder.LIST_PARAMETERS) & set(document["mcap_recorder"]["ros__parameters"])  # unset: all
+
+
+def test_the_kp_viewer_yaml_holds_the_node_defaults():
+    document = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "kp_viewer.yaml").read_text())
+    defaults = {name: spec.default for name, spec in viewer.PARAMETER_SPECS.items()}
+    assert document["kp_viewer"]["ros__parameters"] == {**defaults, "use_sim_time": False}

@@ -1,7 +1,8 @@
 """``kp-promp bringup``: the sim and the nodes as processes, without ``ros2 launch``.
 
-Starts ``sim_bridge``, ``kp_recorder``, ``kp_learner`` and ``kp_controller`` (and with
-``--record`` an ``mcap_recorder``), each with its YAML defaults from ``config/`` plus the
+Starts ``sim_bridge``, ``kp_recorder``, ``kp_learner`` and ``kp_controller`` (with
+``--record`` an ``mcap_recorder``, with ``--viewer`` ``kp_viewer``, the live view for Foxglove on
+``ws://127.0.0.1:8765``, ``--viewer-port``), each with its YAML defaults from ``config/`` plus the
 overrides given here, prefixes their output with their name, and stops them all on
 SIGINT/SIGTERM or when one of them dies. ``launch/kp_promp.launch.py`` starts the same
 set on a full ROS 2 install, with the same parameters and remappings.
@@ -170,8 +171,9 @@ class Supervisor:
 
 
 def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0, demo_dir: str = "demos",
-                  record: str | None = None, payload_mass: float = 1.0, namespace: str = "") -> dict[str, NodeSpec]:
-    """The standard set: sim, recorder, learner, controller (and a bag recorder), in ``namespace``.
+                  record: str | None = None, payload_mass: float = 1.0, namespace: str = "",
+                  viewer_port: int | None = None) -> dict[str, NodeSpec]:
+    """The standard set: sim, recorder, learner, controller (a bag recorder, the viewer), in ``namespace``.
 
     Every node but the sim follows the sim's ``/clock`` (``use_sim_time``); the links between
     the nodes of the set are relative names, so that they hold in any namespace (module docstring).
@@ -188,6 +190,8 @@ def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0
     }
     if record:
         specs["mcap_recorder"] = NodeSpec("mcap_recorder", {"output": record, **sim_time})
+    if viewer_port is not None:
+        specs["kp_viewer"] = NodeSpec("kp_viewer", {"port": viewer_port, **sim_time})
     for spec in specs.values():
         spec.namespace = namespace
     return specs
@@ -211,12 +215,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--record", help="record every topic to this .mcap file (or folder)")
     parser.add_argument("--namespace", type=_namespace_argument, default="",
                         help="start every node in this ROS namespace (default: the root)")
+    parser.add_argument("--viewer", action="store_true",
+                        help="also start kp_viewer, the live view for Foxglove (ws://127.0.0.1:PORT)")
+    parser.add_argument("--viewer-port", type=int, default=8765, metavar="PORT", help="the viewer's port (8765)")
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with Supervisor() as supervisor:
-        specs = bringup_specs(args.mode, args.scenario, args.seed, args.demo_dir, args.record, namespace=args.namespace)
+        specs = bringup_specs(args.mode, args.scenario, args.seed, args.demo_dir, args.record, namespace=args.namespace,
+                              viewer_port=args.viewer_port if args.viewer else None)
         for name, spec in specs.items():
             supervisor.start(name, spec)
         while not stop.is_set():

@@ -37,8 +37,9 @@ them). The controller's phase is in its events (``kp_controller/events``, a raw-
 layout): no node publishes it as a number to plot.
 Bad input from a client (frames that are not the protocol, unknown operations, a malformed service
 request) is answered with an error status by the SDK or a service call failure; other clients are
-served on. Parameters (:data:`PARAMETER_SPECS`) are read-only: the server, its channels and services
-are set up at start-up. A port in use or a bad value stops the node with ``configuration error``
+served on. Parameters (:data:`PARAMETER_SPECS`, defaults in ``config/kp_viewer.yaml``) are read-only
+but ``service_timeout`` (read at each call): the server, its channels and services are set up at
+start-up. A port in use or a bad value stops the node with ``configuration error``
 (exit code 2).
 """
 
