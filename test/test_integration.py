@@ -9,6 +9,7 @@ the arm. This is ``make demo`` with two demonstrations (both into box T1).
 import json
 
 import pytest
+from test_visualization import check_bag_draws_in_foxglove
 
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, learn
@@ -65,3 +66,18 @@ def test_controller_picks_and_places_at_a_novel_pose_and_grasps_the_pushed_drill
         assert run.max_tracking_error_m < 0.05
         counts = bag_summary(run.mcap).counts()
         assert counts["/effort_controller/commands"] > 1000 * run.duration_s * 0.99
+
+
+@pytest.mark.timeout(900)
+def test_every_bag_draws_in_foxglove(demo_run):
+    """The bags of the demo hold /tf (the forward kinematics of their joint states), /tf_static, the URDF and the
+    markers: the scene, the model (its key positions, mean path and tube) in the runs, the taught key positions."""
+    out, runs = demo_run
+    for run in runs.values():
+        messages = check_bag_draws_in_foxglove(run.mcap)
+        (_, markers), *_ = messages["/kp_viz/model"]
+        assert {m.ns for m in markers.markers} >= {"key_positions", "mean_path", "tube_2sigma"}
+        assert len(messages["/kp_viz/tracking_error"]) > 0.9 * len(messages["/kp_controller/reference"])
+    teaching = check_bag_draws_in_foxglove(out / "bags" / "teaching.mcap")
+    assert max(len([m for m in markers.markers if m.ns == "taught_keys"])
+               for _, markers in teaching["/kp_viz/key_positions"]) == 5

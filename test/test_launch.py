@@ -155,6 +155,8 @@ def test_viewer_argument_starts_the_viewer_on_its_port(description):
                                                  {"value_type": int})
     assert bringup.bringup_specs(viewer_port=8765)["kp_viewer"].parameters["port"] == 8765
     assert "kp_viewer" not in bringup.bringup_specs()
+    assert bringup.bringup_specs(mujoco_viewer=True)["sim_bridge"].parameters["viewer"] is True
+    assert "viewer" not in bringup.bringup_specs()["sim_bridge"].parameters
 
 
 def test_every_node_is_in_the_namespace_and_on_the_right_clock(description):

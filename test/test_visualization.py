@@ -74,11 +74,10 @@ def derived_bag(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope="module")
-def decoded(derived_bag):
+def decode_bag(path: Path):
     """topic -> [(log_time, message)] as mcap_ros2 decodes them; and the channels and schemas."""
     messages = defaultdict(list)
-    with open(derived_bag, "rb") as stream:
+    with open(path, "rb") as stream:
         reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
         for _, channel, message, ros in reader.iter_decoded_messages():
@@ -86,6 +85,11 @@ def decoded(derived_bag):
     channels = {c.topic: c for c in summary.channels.values()}
     schemas = {c.topic: summary.schemas[c.schema_id] for c in summary.channels.values()}
     return messages, channels, schemas
+
+
+@pytest.fixture(scope="module")
+def decoded(derived_bag):
+    return decode_bag(derived_bag)
 
 
 def _ns(stamp) -> int:
@@ -100,28 +104,31 @@ def _vector(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z])
 
 
-def test_tf_holds_the_forward_kinematics_of_the_recorded_joint_states(decoded):
-    messages, _, _ = decoded
+def check_tf(messages, tf_divider: int = 10) -> int:
+    """``/tf`` holds the forward kinematics of the recorded joint states; returns how many arm transforms it has.
+
+    Each arm message is stamped and logged at the log time of a joint state; chained down the tree
+    (with ``/tf_static``) it gives the hand's pose Pinocchio computes from that state, to 1e-9. One
+    per ``tf_divider`` joint states of a new stamp (a lockstep sim republishes a waiting state).
+    """
     (_, static), *_ = messages["/tf_static"]
     fixed = {t.child_frame_id: t for t in static.transforms}
     assert {(t.header.frame_id, c) for c, t in fixed.items()} == {
         ("panda_link7", "panda_link8"), ("panda_link8", "panda_hand"), ("panda_hand", "panda_hand_tcp")}
-    stamps, states = set(), {}  # header stamps; log time -> the joint state logged then
+    states, new_stamps, last = defaultdict(list), 0, None  # log time -> the joint states logged then
     for log_time, state in messages["/joint_states"]:
-        stamps.add(_ns(state.header.stamp))
-        states.setdefault(log_time, state)
+        states[log_time].append(state)
+        new_stamps += _ns(state.header.stamp) != last
+        last = _ns(state.header.stamp)
     robot = PandaModel()
     arm = [message for message in messages["/tf"] if message[1].transforms[0].child_frame_id != "drill"]
-    # every 10th joint state of a new stamp (the lockstep sim republishes a waiting state unchanged)
-    assert len(arm) == math.ceil(len(stamps) / 10)
+    assert len(arm) == math.ceil(new_stamps / tf_divider) > 0
     joints = set(link_kinematics()[0])
     for log_time, message in arm:
         tree = {t.child_frame_id: t for t in message.transforms}
         assert set(tree) == {"panda_link1", "panda_link2", "panda_link3", "panda_link4", "panda_link5",
                              "panda_link6", "panda_link7", "panda_leftfinger", "panda_rightfinger"}
-        # stamped and logged at its joint state's log time
         assert {_ns(t.header.stamp) for t in message.transforms} == {log_time}
-        state = states[log_time]
         tree.update(fixed)
         position, rotation, link = np.zeros(3), np.eye(3), "panda_hand_tcp"
         while link != "panda_link0":  # the hand's pose chained down the tree
@@ -129,11 +136,59 @@ def test_tf_holds_the_forward_kinematics_of_the_recorded_joint_states(decoded):
             position = _matrix(transform.transform.rotation) @ position + _vector(transform.transform.translation)
             rotation = _matrix(transform.transform.rotation) @ rotation
             link = transform.header.frame_id
-        q = dict(zip(state.name, state.position))
-        expected_position, expected_rotation = robot.forward_kinematics([q[f"panda_joint{i}"] for i in range(1, 8)])
-        assert np.abs(position - expected_position).max() < TCP_CHAIN_TOLERANCE
-        assert np.abs(rotation - expected_rotation).max() < TCP_CHAIN_TOLERANCE
-        assert joints == set(state.name)
+        errors = []
+        for state in states[log_time]:  # the joint state(s) logged at that time
+            assert joints == set(state.name)
+            q = dict(zip(state.name, state.position))
+            expected_position, expected_rotation = robot.forward_kinematics([q[f"panda_joint{i}"] for i in range(1, 8)])
+            errors.append(max(np.abs(position - expected_position).max(), np.abs(rotation - expected_rotation).max()))
+        assert errors and min(errors) < TCP_CHAIN_TOLERANCE, (log_time, errors)
+    return len(arm)
+
+
+def check_description(messages, channels) -> None:
+    """``robot_description`` is a latched URDF whose moving joints are those of ``/joint_states``."""
+    import pinocchio as pin
+    description = messages["/robot_description"][0][1].data
+    root = ElementTree.fromstring(description)
+    moving = {j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"}
+    assert all(moving == set(state.name) for _, state in messages["/joint_states"])
+    assert pin.buildModelFromXML(description).nq == 9
+    meshes = [m.get("filename") for m in root.iter("mesh")]
+    assert meshes and all(uri.startswith("file://") and Path(urlparse(uri).path).is_file() for uri in meshes)
+    assert {link.get("name") for link in root.findall("link")} >= {"panda_link0", "panda_hand_tcp"}
+    for topic in ("/robot_description", "/tf_static", "/kp_viz/scene"):
+        (offer,) = yaml.safe_load(channels[topic].metadata["offered_qos_profiles"])
+        assert (offer["reliability"], offer["durability"], offer["depth"]) == ("reliable", "transient_local", 1)
+    (offer,) = yaml.safe_load(channels["/tf"].metadata["offered_qos_profiles"])
+    assert (offer["durability"], offer["depth"]) == ("volatile", 100)
+
+
+def check_scene(messages) -> None:
+    """The scene's markers: the sim's table, boxes and drill parts, the drill's in its frame."""
+    (_, scene), *_ = messages["/kp_viz/scene"]
+    clear, *markers = scene.markers
+    assert clear.action == viz.DELETEALL
+    assert {m.ns for m in markers} == {"table", "boxes", "drill"}
+    for marker in markers:
+        assert marker.type == viz.CUBE
+        assert marker.header.frame_id == ("drill" if marker.ns == "drill" else "panda_link0")
+        assert marker.frame_locked == (marker.ns == "drill")
+    assert len(markers) == len(viz.SCENE_BOXES)
+
+
+def check_bag_draws_in_foxglove(path: Path) -> dict:
+    """A bag the package recorded holds the derived channels (what test_integration checks of make demo's bags)."""
+    messages, channels, _ = decode_bag(path)
+    check_tf(messages)
+    check_description(messages, channels)
+    check_scene(messages)
+    return messages
+
+
+def test_tf_holds_the_forward_kinematics_of_the_recorded_joint_states(decoded):
+    messages, _, _ = decoded
+    check_tf(messages)
 
 
 def test_each_drill_pose_is_a_transform_of_the_drill_frame(decoded):
@@ -152,21 +207,11 @@ def test_each_drill_pose_is_a_transform_of_the_drill_frame(decoded):
 
 
 def test_robot_description_is_a_latched_urdf_whose_joints_match_the_joint_states(decoded):
-    import pinocchio as pin
     messages, channels, _ = decoded
-    description = messages["/robot_description"][0][1].data
-    root = ElementTree.fromstring(description)
-    moving = {j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"}
-    assert moving == set(messages["/joint_states"][0][1].name)
-    assert pin.buildModelFromXML(description).nq == 9
-    meshes = [m.get("filename") for m in root.iter("mesh")]
-    assert meshes and all(uri.startswith("file://") and Path(urlparse(uri).path).is_file() for uri in meshes)
-    assert {link.get("name") for link in root.findall("link")} >= {"panda_link0", "panda_hand_tcp"}
-    for topic in ("/robot_description", "/tf_static", "/kp_viz/scene", "/kp_viz/model", "/kp_viz/key_positions"):
+    check_description(messages, channels)
+    for topic in ("/kp_viz/model", "/kp_viz/key_positions"):
         (offer,) = yaml.safe_load(channels[topic].metadata["offered_qos_profiles"])
         assert (offer["reliability"], offer["durability"], offer["depth"]) == ("reliable", "transient_local", 1)
-    (offer,) = yaml.safe_load(channels["/tf"].metadata["offered_qos_profiles"])
-    assert (offer["durability"], offer["depth"]) == ("volatile", 100)
 
 
 def test_derived_schemas_are_ros2msg_texts_with_their_type_hashes(decoded):
@@ -233,16 +278,7 @@ def test_tf_message_schema_is_the_vendored_upstream_text_with_installed_dependen
 
 
 def test_scene_markers_are_the_sims_objects_in_their_frames(decoded):
-    messages, _, _ = decoded
-    (_, scene), *_ = messages["/kp_viz/scene"]
-    clear, *markers = scene.markers
-    assert clear.action == viz.DELETEALL
-    assert {m.ns for m in markers} == {"table", "boxes", "drill"}
-    for marker in markers:
-        assert marker.type == viz.CUBE
-        assert marker.header.frame_id == ("drill" if marker.ns == "drill" else "panda_link0")
-        assert marker.frame_locked == (marker.ns == "drill")
-    assert len(markers) == len(viz.SCENE_BOXES)
+    check_scene(decoded[0])
 
 
 def test_scene_boxes_are_the_sims_geometry():

@@ -2,7 +2,8 @@
 
 Starts ``sim_bridge``, ``kp_recorder``, ``kp_learner`` and ``kp_controller`` (with
 ``--record`` an ``mcap_recorder``, with ``--viewer`` ``kp_viewer``, the live view for Foxglove on
-``ws://127.0.0.1:8765``, ``--viewer-port``), each with its YAML defaults from ``config/`` plus the
+``ws://127.0.0.1:8765``, ``--viewer-port``; ``--mujoco-viewer`` opens MuJoCo's own viewer on the sim,
+see sim_bridge), each with its YAML defaults from ``config/`` plus the
 overrides given here, prefixes their output with their name, and stops them all on
 SIGINT/SIGTERM or when one of them dies. ``launch/kp_promp.launch.py`` starts the same
 set on a full ROS 2 install, with the same parameters and remappings.
@@ -172,7 +173,7 @@ class Supervisor:
 
 def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0, demo_dir: str = "demos",
                   record: str | None = None, payload_mass: float = 1.0, namespace: str = "",
-                  viewer_port: int | None = None) -> dict[str, NodeSpec]:
+                  viewer_port: int | None = None, mujoco_viewer: bool = False) -> dict[str, NodeSpec]:
     """The standard set: sim, recorder, learner, controller (a bag recorder, the viewer), in ``namespace``.
 
     Every node but the sim follows the sim's ``/clock`` (``use_sim_time``); the links between
@@ -190,6 +191,8 @@ def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0
     }
     if record:
         specs["mcap_recorder"] = NodeSpec("mcap_recorder", {"output": record, **sim_time})
+    if mujoco_viewer:
+        specs["sim_bridge"].parameters["viewer"] = True
     if viewer_port is not None:
         specs["kp_viewer"] = NodeSpec("kp_viewer", {"port": viewer_port, **sim_time})
     for spec in specs.values():
@@ -218,13 +221,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--viewer", action="store_true",
                         help="also start kp_viewer, the live view for Foxglove (ws://127.0.0.1:PORT)")
     parser.add_argument("--viewer-port", type=int, default=8765, metavar="PORT", help="the viewer's port (8765)")
+    parser.add_argument("--mujoco-viewer", action="store_true",
+                        help="open MuJoCo's passive viewer on the sim (teach by dragging the arm; needs a display)")
     args = parser.parse_args(argv)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with Supervisor() as supervisor:
         specs = bringup_specs(args.mode, args.scenario, args.seed, args.demo_dir, args.record, namespace=args.namespace,
-                              viewer_port=args.viewer_port if args.viewer else None)
+                              viewer_port=args.viewer_port if args.viewer else None, mujoco_viewer=args.mujoco_viewer)
         for name, spec in specs.items():
             supervisor.start(name, spec)
         while not stop.is_set():

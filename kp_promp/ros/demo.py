@@ -10,6 +10,9 @@
    duration, acceleration effort e (eq. 11 with the acceleration squared) and maximum
    tracking error; plots and a short render are written.
 
+Every bag also holds the channels Foxglove draws, derived by the recorder from the recorded messages
+(:mod:`kp_promp.ros.visualization`): open one in Foxglove with the layout ``docs/foxglove/kp_promp.json``.
+
 Outputs in ``out/demo/`` (replaced on each run): ``summary.json`` (a list of runs with
 ``scenario``, ``grasp_success``, ``place_success``, ``duration_s``, ``effort``,
 ``max_tracking_error_m``, ``mcap``), ``model.json``, ``demos/``, ``bags/``, ``logs/``,
@@ -46,7 +49,8 @@ ESSENTIAL = ("sim_bridge", "kp_recorder", "kp_learner", "kp_controller")
 TEACH_SCENARIOS = tuple(f"demo{k}" for k in range(1, 7))
 RUN_SCENARIOS = ("test1", "handover")
 RUN_TOPICS = ("/joint_states", "/drill/pose", "/sim/drill/true_pose", "/sim/drill/status",
-              "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/events", "/clock")
+              "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/events", "/clock",
+              "/kp_learner/model")  # the model: its key positions, mean path and tube among the bag's markers
 ANALYSED_TOPICS = ["/joint_states", "/kp_controller/reference", "/sim/drill/status", "/sim/drill/true_pose",
                    "/kp_controller/events"]  # of RUN_TOPICS, what analyse_run reads
 TEACH_TOPICS = ("/joint_states", "/drill/pose", "/sim/hand_wrench", "/kp_recorder/events",
