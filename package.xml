@@ -31,8 +31,6 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <!-- the bags' and the live view's markers (kp_promp/ros/visualization.py) -->
-  <exec_depend>visualization_msgs</exec_depend>
   <!-- launch/kp_promp.launch.py -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
@@ -50,18 +48,23 @@
   <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-mujoco-pip</exec_depend>
+  <!-- mcap's ROS 2 support (a pip rule): the derived channels' CDR encoder (kp_promp/ros/visualization.py)
+       and the tests' independent reader of our bags -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <!-- The tests: pytest with the plugins setup.cfg and the Makefile use, flake8 and colcon
-       (test/test_packaging.py runs both), mcap's ROS 2 decoder (mcap_ros2, the tests' independent
-       reader of our bags; a pip rule) and trajectory_msgs, whose installed interface files
-       test/test_mcap_schemas.py compares with msg_schemas/ -->
+       (test/test_packaging.py runs both) and trajectory_msgs, whose installed interface files
+       test/test_mcap_schemas.py compares with msg_schemas/ (so do visualization_msgs's, below) -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>python3-flake8</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
-  <test_depend>mcap-ros2-support</test_depend>
   <test_depend>trajectory_msgs</test_depend>
+  <!-- visualization_msgs: the markers of the bags and the live view are serialized from the committed
+       ros2msg text (kp_promp/ros/visualization.py); the installed interface files are what
+       tools/gen_msg_schemas.py builds that text from and what test/test_visualization.py reads it back with -->
+  <test_depend>visualization_msgs</test_depend>
   <!-- test/test_viewer.py: the protocol-level Foxglove WebSocket client -->
   <test_depend>python3-websockets</test_depend>
 

@@ -75,6 +75,7 @@ USED_WITHOUT_IMPORT = {
     "python3-flake8": ("test/test_packaging.py", r'"-m", "flake8"'),
     "python3-colcon-common-extensions": ("test/test_packaging.py", r'"colcon"'),
     "trajectory_msgs": ("tools/gen_msg_schemas.py", r'"trajectory_msgs/msg/JointTrajectory"'),
+    "visualization_msgs": ("tools/gen_msg_schemas.py", r'"visualization_msgs/msg/MarkerArray"'),
 }
 #: Installed with pip but not imported: the mcap wheel's compressions, the URDF data wheel.
 PIP_WITHOUT_IMPORT = {"zstandard", "lz4", "example-robot-data"}

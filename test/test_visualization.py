@@ -449,3 +449,29 @@ def test_recorder_writes_the_derived_channels(ros, launch, tmp_path):
     assert counts["/joint_states"] >= 100 and counts["/tf"] == math.ceil(counts["/joint_states"] / 10)
     assert counts["/tf_static"] == counts["/robot_description"] == counts["/kp_viz/scene"] == 1
     assert set(bag_summary(paths[1]).counts()) == {"/joint_states"}
+
+
+def test_a_reference_before_its_joint_state_gets_its_tracking_error_when_the_state_comes():
+    """A recorder that falls behind takes the 100 Hz references ahead of the 1 kHz joint states they belong to."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION
+    sink = MemorySink()
+    derived = viz.DerivedChannels(sink, logger=Warnings())
+    state = JointState(name=list(JOINT_NAMES), position=[*READY_CONFIGURATION, 0.03, 0.03])
+    state.header.stamp.sec = 7
+    reference = PoseStamped()
+    reference.header.stamp.sec, reference.header.frame_id = 7, "panda_link0"
+    reference.pose.position.x, reference.pose.orientation.w = 0.3, 1.0
+    derived.on_message("/kp_controller/reference", serialize_message(reference), 100)
+    assert "/kp_viz/tracking_error" not in sink.messages
+    derived.on_message("/joint_states", serialize_message(state), 200)
+    ((log_time, data),) = sink.messages["/kp_viz/tracking_error"]
+    from kp_promp.ros.bag import message_class
+    from rclpy.serialization import deserialize_message
+    error = deserialize_message(data, message_class("geometry_msgs/msg/Vector3Stamped"))
+    tcp, _ = PandaModel().forward_kinematics(READY_CONFIGURATION)
+    assert log_time == _ns(error.header.stamp) == 100  # at the reference's log time
+    assert np.allclose(_vector(error.vector), tcp - [0.3, 0.0, 0.0], atol=1e-12)

@@ -405,6 +405,18 @@ def _stamp_ns(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
+RECENT = 64  # joint states kept to pair a reference with the joint state of its stamp
+#: References kept while their joint state has not come (a recorder that falls behind works off its
+#: subscriptions one message each in turn, so 1 kHz joint states lag behind 100 Hz references): 10 s of them.
+PENDING = 1000
+
+
+def _keep_last(items: dict, count: int) -> None:
+    """Drop the oldest entries of an insertion-ordered dict beyond ``count``."""
+    while len(items) > count:
+        del items[next(iter(items))]
+
+
 def _peek_stamp(data: bytes) -> int | None:
     """The header stamp of a CDR message whose first field is a std_msgs/Header (little endian)."""
     if len(data) < 12 or data[:2] != _CDR_LE:
@@ -474,6 +486,7 @@ class DerivedChannels:
         self._joint_count = 0
         self._last_joint_stamp: int | None = None
         self._recent_states: dict[int, Any] = {}  # header stamp -> joint state (bytes or message), the last 64
+        self._pending: dict[int, tuple[Any, int]] = {}  # header stamp -> (reference, its log time), PENDING at most
         self._poses: dict[str, Pose] = {}
         self._model: KPModel | None = None
         self._model_poses: dict[str, Pose] | None = None  # the poses the model markers were computed for
@@ -561,8 +574,9 @@ class DerivedChannels:
             return  # a republished state (a waiting lockstep sim): nothing moved
         self._last_joint_stamp = stamp
         self._recent_states[stamp] = bytes(message) if raw else message
-        if len(self._recent_states) > 64:
-            del self._recent_states[next(iter(self._recent_states))]
+        _keep_last(self._recent_states, RECENT)
+        if stamp in self._pending:  # a reference that came before its joint state
+            self._tracking_error(*self._pending.pop(stamp), self._recent_states[stamp])
         self._joint_count += 1
         if (self._joint_count - 1) % self.tf_divider:
             return
@@ -667,9 +681,16 @@ class DerivedChannels:
 
     def _on_reference(self, message: Any, log_time: int) -> None:
         message = self._decode(message, "geometry_msgs/msg/PoseStamped")
-        state = self._recent_states.get(_stamp_ns(message.header))
-        if state is None:
-            return  # no joint state of that stamp (yet): nothing to compare with
+        stamp = _stamp_ns(message.header)
+        state = self._recent_states.get(stamp)
+        if state is None:  # its joint state may still be on its way (another subscription): wait for it
+            self._pending[stamp] = (message, log_time)
+            _keep_last(self._pending, PENDING)
+            return
+        self._tracking_error(message, log_time, state)
+
+    def _tracking_error(self, message: Any, log_time: int, state: Any) -> None:
+        """TCP (forward kinematics of ``state``) minus the reference ``message``, at the reference's log time."""
         if self._robot is None:
             self._robot = PandaModel()
         positions = self._positions(self._decode(state, "sensor_msgs/msg/JointState"))
