@@ -17,6 +17,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+        (f"share/{PACKAGE}/foxglove", ["docs/foxglove/kp_promp.json"]),  # the Foxglove layout
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -223,10 +223,27 @@ def test_derived_schemas_are_ros2msg_texts_with_their_type_hashes(decoded):
     for topic, type_name in expected.items():
         assert (schemas[topic].name, schemas[topic].encoding) == (type_name, "ros2msg")
         assert schemas[topic].data.decode() == msg_schemas.ros2msg_schema(type_name)
-        # the installed type descriptions' hashes; none for TFMessage, whose description is not installed
-        expected_hash = "" if type_name == "tf2_msgs/msg/TFMessage" else type_hash(type_name)
-        assert channels[topic].metadata["topic_type_hash"] == expected_hash
-        assert expected_hash.startswith("RIHS01_") or type_name == "tf2_msgs/msg/TFMessage"
+        # the installed type descriptions' hashes; TFMessage's computed (not installed)
+        expected_hash = TF_MESSAGE_HASH if type_name == "tf2_msgs/msg/TFMessage" else type_hash(type_name)
+        assert channels[topic].metadata["topic_type_hash"] == expected_hash and expected_hash.startswith("RIHS01_")
+
+
+#: tf2_msgs/msg/TFMessage's REP-2011 hash on Jazzy, as robot_state_publisher offers /tf (``ros2 topic info -v``)
+TF_MESSAGE_HASH = "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+
+
+@pytest.mark.parametrize("type_name", ["geometry_msgs/msg/TransformStamped", "nav_msgs/msg/Path",
+                                       "sensor_msgs/msg/JointState", "visualization_msgs/msg/MarkerArray"])
+def test_rihs01_is_the_hash_rosidl_writes(type_name):
+    import json
+    import sys
+    package, _, name = type_name.split("/")
+    document = json.loads((Path(sys.prefix) / "share" / package / "msg" / f"{name}.json").read_text())
+    assert viz.rihs01(document["type_description_msg"]) == type_hash(type_name)
+
+
+def test_tf_message_hash_is_jazzys():
+    assert viz.tf_message_type_hash() == TF_MESSAGE_HASH
 
 
 @pytest.mark.parametrize("type_name", ["visualization_msgs/msg/MarkerArray", "std_msgs/msg/String",

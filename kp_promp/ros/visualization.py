@@ -38,8 +38,9 @@ and serialized to CDR from its ros2msg text by mcap_ros2's encoder (one serializ
 byte-identical to rclpy's for the installed types, tested), from the schemas rosbag2 writes
 (:func:`kp_promp.ros.bag.checked_definition`: the installed interface files, else the committed
 ``msg_schemas/`` texts, which hold ``tf2_msgs/msg/TFMessage``). Type hashes are those of the
-installed type descriptions; ``/tf``'s is left empty (no description of TFMessage is installed),
-as rosbag2 does for a type it has no hash of.
+installed type descriptions; TFMessage's (its description is not installed) is computed as rosidl
+computes REP-2011 hashes, from the installed description of geometry_msgs/TransformStamped
+(:func:`tf_message_type_hash`).
 
 Meshes (a decision): ``package://`` URIs need a ROS package path that Foxglove does not have for a
 bag. The bags' ``robot_description`` therefore names the example-robot-data meshes by ``file://``
@@ -62,6 +63,7 @@ In the recorder::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
@@ -82,11 +84,12 @@ from kp_promp import quaternion as quat
 from kp_promp.model import KPModel
 from kp_promp.robot import BASE_FRAME, PandaModel, link_kinematics, panda_description_dir, panda_urdf_path
 from kp_promp.ros.bag import BagWriter, checked_definition, message_class, type_hash
+from kp_promp.ros.bag.definitions import DefinitionNotFoundError, _interface_file
 from kp_promp.ros.common import LATCHED, RELIABLE
 from kp_promp.transforms import Pose
 
 __all__ = ["BagSink", "DerivedChannels", "MESHES", "SCENE_BOXES", "SceneBox", "derived_topics", "encode", "mesh_file",
-           "robot_description", "sigma_tube"]
+           "rihs01", "robot_description", "sigma_tube", "tf_message_type_hash"]
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
@@ -158,6 +161,43 @@ SCENE_BOXES: tuple[SceneBox, ...] = (
 
 
 # -- messages (plain data, mcap_ros2's CDR encoder) -------------------------------------------
+
+def rihs01(description: Mapping[str, Any]) -> str:
+    """The REP-2011 type hash (``RIHS01_<sha256>``) of a type description as rosidl writes it in ``<Type>.json``.
+
+    ``description``: ``{"type_description": {...}, "referenced_type_descriptions": [...]}`` (the
+    ``type_description_msg`` of the JSON file). As rosidl_generator_type_description hashes it: the
+    fields' default values removed, then compact JSON (``", "`` and ``": "``), keys in their order.
+    """
+    types = [description["type_description"], *description["referenced_type_descriptions"]]
+    stripped = [{**entry, "fields": [{k: v for k, v in field.items() if k != "default_value"}
+                                     for field in entry["fields"]]} for entry in types]
+    text = json.dumps({"type_description": stripped[0], "referenced_type_descriptions": stripped[1:]},
+                      ensure_ascii=True, allow_nan=False, separators=(", ", ": "))
+    return "RIHS01_" + hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+UNBOUNDED_SEQUENCE_OF_NESTED = 145  # type_description_interfaces/FieldType: FIELD_TYPE_NESTED_TYPE + 144
+
+
+@lru_cache(maxsize=1)
+def tf_message_type_hash() -> str:
+    """REP-2011 hash of tf2_msgs/msg/TFMessage (``TransformStamped[] transforms``), or ``""`` without the
+    installed description of geometry_msgs/msg/TransformStamped."""
+    try:
+        path = _interface_file("geometry_msgs/msg/TransformStamped", ".json")
+    except DefinitionNotFoundError:
+        return ""
+    element = json.loads(path.read_text(encoding="utf-8"))["type_description_msg"]
+    field = {"name": "transforms", "type": {"type_id": UNBOUNDED_SEQUENCE_OF_NESTED, "capacity": 0,
+                                            "string_capacity": 0,
+                                            "nested_type_name": "geometry_msgs/msg/TransformStamped"},
+             "default_value": ""}
+    referenced = sorted([element["type_description"], *element["referenced_type_descriptions"]],
+                        key=lambda entry: entry["type_name"])
+    return rihs01({"type_description": {"type_name": TF_MESSAGE, "fields": [field]},
+                   "referenced_type_descriptions": referenced})
+
 
 @lru_cache(maxsize=None)
 def _encoder(type_name: str) -> Callable[[Any], bytes]:
@@ -376,7 +416,8 @@ class BagSink:
         return topic in self.writer.topics
 
     def add(self, topic: str, type_name: str, qos: QoSProfile) -> None:
-        self.writer.add_topic(topic, type_name, [qos], type_hash(type_name))
+        topic_type_hash = tf_message_type_hash() if type_name == TF_MESSAGE else type_hash(type_name)
+        self.writer.add_topic(topic, type_name, [qos], topic_type_hash)
 
     def write(self, topic: str, data: bytes, log_time: int) -> None:
         self.writer.write(topic, data, log_time)
