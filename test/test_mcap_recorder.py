@@ -50,7 +50,9 @@ def test_recorded_file_decodes_to_the_published_values(ros, launch, tmp_path):
         depth=100, durability=DurabilityPolicy.TRANSIENT_LOCAL if topic == LATCHED else DurabilityPolicy.VOLATILE))
     started = time.time_ns()
     publishers[LATCHED].publish(sample_messages(0)[LATCHED])  # before the recorder exists: latched
-    recorder = launch("mcap_recorder", "-o", str(path), *INTERFACE, "--ros-args", "-p", "flush_period:=0.0")
+    # what was published, exactly (the channels derived from it: test_visualization.py, test_integration.py)
+    recorder = launch("mcap_recorder", "-o", str(path), *INTERFACE, "--ros-args", "-p", "flush_period:=0.0",
+                      "-p", "derived_channels:=false")
     _wait_subscribed(ros, publishers)
     steps = range(1, 21)
     for i in steps:
@@ -125,12 +127,12 @@ def test_sigkill_leaves_everything_but_the_unfinished_chunk_readable(ros, launch
 
     summary = bag_summary(path)
     assert not summary.complete and "truncated" in summary.problems[0]
-    recovered = [m.position[0] for _, m, _ in read_messages(path, strict=False)]
+    recovered = [m.position[0] for _, m, _ in read_messages(path, ["/joint_states"], strict=False)]
     assert recovered == [float(i) for i in range(len(recovered))]  # a prefix, in order, nothing garbled
     record_size = 31 + len(serialize_message(messages[0]))  # message record: 31 bytes of fields + data
     assert 0 < len(recovered) < count
     assert (count - len(recovered)) * record_size <= chunk_size + record_size  # lost: at most one chunk
-    with pytest.raises(BagCorruptError, match=f"{len(recovered)} messages can be recovered"):
+    with pytest.raises(BagCorruptError, match=f"messages can be recovered \\(/joint_states: {len(recovered)}[,)]"):
         list(read_raw(path))
 
 

@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from kp_promp.ros.bag import bag_summary, read_messages
+from kp_promp.ros.visualization import derived_topics
 from test_mcap_support import sample_messages
 
 STATES = 15_000
@@ -66,7 +67,9 @@ def test_no_message_lost_at_up_to_1khz_states_and_commands_plus_poses(ros, launc
     log = recorder.log_path.read_text()
     assert "lost in transport" not in log and "Traceback" not in log
     summary = bag_summary(path)
-    assert summary.complete and summary.counts() == published
+    counts = summary.counts()  # the recorded topics, and the channels derived from them (visualization.py)
+    assert summary.complete and {topic: counts[topic] for topic in published} == published
+    assert set(counts) - set(published) <= set(derived_topics().values())
     for topic, field in (("/joint_states", lambda m: m.position[0]),
                          ("/effort_controller/commands", lambda m: m.data[0]),
                          ("/drill/pose", lambda m: m.pose.position.x)):

@@ -462,9 +462,8 @@ def test_recorder_writes_the_derived_channels(ros, launch, tmp_path):
     for recorder in recorders:
         assert recorder.stop() == 0, recorder.output()
     counts = bag_summary(paths[0]).counts()
-    # every 10th joint state (each of a new stamp) as /tf, the static channels once (a short bag)
-    assert counts["/joint_states"] >= 100 and counts["/tf"] == math.ceil(counts["/joint_states"] / 10)
-    assert counts["/tf_static"] == counts["/robot_description"] == counts["/kp_viz/scene"] == 1
+    assert counts["/joint_states"] >= 100 and check_tf(check_bag_draws_in_foxglove(paths[0])) >= 10
+    assert counts["/tf_static"] == counts["/robot_description"] == counts["/kp_viz/scene"] == 1  # a short bag
     assert set(bag_summary(paths[1]).counts()) == {"/joint_states"}
 
 

@@ -621,8 +621,9 @@ class DerivedChannels:
         self._joint_count += 1
         if (self._joint_count - 1) % self.tf_divider:
             return
-        positions = self._positions(self._decode(message, "sensor_msgs/msg/JointState"))
-        self._write("tf", TF_MESSAGE, TF_QOS, lambda: _tf_message(self._transforms(positions), log_time), log_time)
+        transforms = self._transforms(self._positions(self._decode(message, "sensor_msgs/msg/JointState")))
+        if transforms:  # none for joints the description does not have (another robot's)
+            self._write("tf", TF_MESSAGE, TF_QOS, lambda: _tf_message(transforms, log_time), log_time)
 
     @staticmethod
     def _positions(message: Any) -> dict[str, float]:
