@@ -197,7 +197,7 @@ def teaching(ros, launch, tmp_path):
     """A kp_recorder, the robot (this process) and the viewer."""
     recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path / 'demos'}",
                       "-p", "joint_state_timeout:=5.0", "-p", "frame_timeout:=5.0")
-    viewer, port = start_viewer(launch, "-p", "tf_divider:=1")
+    viewer, port = start_viewer(launch, "-p", "tf_divider:=1", "-p", "service_timeout:=8.0")
     robot = Robot(ros)
     return recorder, viewer, port, robot
 
@@ -274,6 +274,7 @@ def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teach
     assert bad.wait(lambda: bad.server_info is not None and "/kp_recorder/insert_here" in bad.services, 20.0,
                     robot.step), viewer.output()
     insert = bad.services["/kp_recorder/insert_here"]["id"]
+    absent = bad.call("/kp_controller/start")  # no controller runs here: answered after service_timeout
     bad.ws.send("not json")
     bad.ws.send(json.dumps({"op": "noSuchOperation"}))
     bad.ws.send(b"\x7f\x00\x01")  # an unknown binary opcode
@@ -287,22 +288,32 @@ def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teach
     assert "malformed std_srvs/srv/Trigger request" in bad.failures[calls["malformed"]]["message"]
     assert "Unsupported encoding" in bad.failures[calls["json"]]["message"]
     assert "Unknown service" in bad.failures[calls["unknown"]]["message"]
-    assert not bad.responses
-    # a frame RFC 6455 forbids (FIN, the reserved opcode 0x3, masked, empty): the server drops that connection
-    bad.ws.socket.sendall(b"\x83\x80\x00\x00\x00\x00")
-    assert bad.wait(lambda: bad.closed, 10.0, robot.step)
+
+    def serves(client: FoxgloveClient) -> None:
+        """Another client gets transforms and the recorder's own answer through the viewer."""
+        assert client.wait(lambda: client.server_info is not None and "/tf" in client.channels
+                           and "/kp_recorder/discard_demo" in client.services, 20.0, robot.step)
+        if "/tf" not in client.subscriptions:
+            client.subscribe("/tf")
+        count = len(client.messages("/tf"))
+        assert client.wait(lambda: len(client.messages("/tf")) > count + 3, 20.0, robot.step)
+        call = client.call("/kp_recorder/discard_demo")
+        assert client.wait(lambda: call in client.responses, 20.0, robot.step), client.failures
+        answer = response_decoder(client, "/kp_recorder/discard_demo")(client.responses[call][2])
+        assert answer.success is False and "no demonstration" in answer.message  # the recorder's own answer
 
     good = FoxgloveClient(port)
     try:
-        assert good.wait(lambda: good.server_info is not None and "/tf" in good.channels
-                         and "/kp_recorder/discard_demo" in good.services, 20.0, robot.step)
-        good.subscribe("/tf")
-        count = len(good.messages("/tf"))
-        assert good.wait(lambda: len(good.messages("/tf")) > count + 3, 20.0, robot.step)
-        call = good.call("/kp_recorder/discard_demo")
-        assert good.wait(lambda: call in good.responses, 20.0, robot.step), good.failures
-        answer = response_decoder(good, "/kp_recorder/discard_demo")(good.responses[call][2])
-        assert answer.success is False and "no demonstration" in answer.message  # the recorder's own answer
+        serves(good)  # while the bad client's call waits for a service that is not there
+        bad.pump(0.05)
+        assert absent not in bad.failures, "the other client was served only after the waiting call"
+        assert bad.wait(lambda: absent in bad.failures, 20.0, robot.step)
+        assert "/kp_controller/start is not available (waited 8 s)" in bad.failures[absent]["message"]
+        assert not bad.responses
+        # a frame RFC 6455 forbids (FIN, the reserved opcode 0x3, masked, empty): the server drops that connection
+        bad.ws.socket.sendall(b"\x83\x80\x00\x00\x00\x00")
+        assert bad.wait(lambda: bad.closed, 10.0, robot.step)
+        serves(good)
     finally:
         good.close()
     assert viewer.alive()

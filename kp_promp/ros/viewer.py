@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import re
 import threading
+import time
 from collections import deque
 from functools import partial
 from typing import Any
@@ -262,7 +263,8 @@ class ViewerNode(Node):
         """A Foxglove service call, on the SDK's thread: forward it to the ROS service and wait for its answer.
 
         Raises (the SDK answers the client with a service call failure of the message) for a
-        request that is not CDR, a service that is not there or does not answer in time.
+        request that is not CDR, a service that is not there or does not answer within
+        ``service_timeout`` (both together).
         """
         payload = bytes(request.payload)
         # std_srvs/Trigger's request carries nothing; it must still be CDR: an encapsulation header
@@ -272,13 +274,14 @@ class ViewerNode(Node):
             raise ValueError(f"malformed {TRIGGER} request: expected CDR (a 4-byte encapsulation header 00 01 00 00 "
                              f"and no data), got {len(payload)} bytes {payload[:12].hex(' ')}")
         client = self._trigger_clients[name]
-        if not client.service_is_ready():
-            raise RuntimeError(f"the ROS service {name} is not available")
+        timeout = self.get_parameter("service_timeout").value
+        deadline = time.monotonic() + timeout
+        if not client.wait_for_service(timeout_sec=timeout):  # discovery of a service that just came up
+            raise RuntimeError(f"the ROS service {name} is not available (waited {timeout:g} s)")
         answered = threading.Event()
         future = client.call_async(Trigger.Request())
         future.add_done_callback(lambda _: answered.set())
-        timeout = self.get_parameter("service_timeout").value
-        if not answered.wait(timeout):
+        if not answered.wait(max(0.0, deadline - time.monotonic())):
             client.remove_pending_request(future)
             raise TimeoutError(f"the ROS service {name} did not answer within {timeout:g} s")
         response = future.result()
