@@ -307,6 +307,7 @@ def run_demo(out: Path, teach_scenarios: Sequence[str] = TEACH_SCENARIOS, runs: 
         print(f"{r.scenario:10s} {str(r.grasp_success):>6s} {str(r.place_success):>6s} {r.duration_s:8.2f}s "
               f"{r.effort:9.4f} {r.max_tracking_error_m * 1e3:8.1f}mm")
     _log(f"done in {time.monotonic() - started:.0f} s; outputs in {out}")
+    _log(f"bags in {out / 'bags'}: open one in Foxglove (Open local file), layout docs/foxglove/kp_promp.json")
     return results
 
 
