@@ -29,8 +29,9 @@ Assets
     ``meshes``; also ``file://`` paths) under the Panda description's folder, for the Foxglove app
     or browser that fetches them through the server; nothing else is served.
 Time
-    Log times are the node's clock; with ``use_sim_time`` that is sim time, as the messages'
-    stamps, and the server also broadcasts it (``time`` capability), so Foxglove's clock is the sim's.
+    Log times are the node's clock at reception, and the derived messages are stamped with them
+    (kp_promp.ros.visualization, "one clock"); with ``use_sim_time`` that is sim time, as the sim's
+    own stamps, and the server also broadcasts it (``time`` capability), so Foxglove's clock is the sim's.
 
 Names are relative to the viewer's namespace (``/tf`` and ``/tf_static`` are global, as tf2 has
 them). The controller's phase is in its events (``kp_controller/events``, a raw-message panel of the

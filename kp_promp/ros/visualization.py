@@ -35,7 +35,7 @@ state of a waiting lockstep sim is recognised by its unchanged stamp and not dra
 
 Serialization: ``tf2_msgs`` has no Python wheel, so every derived message is built as plain data
 and serialized to CDR from its ros2msg text by mcap_ros2's encoder (one serializer for all of them;
-byte-identical to rclpy's for the installed types, tested), from the schemas rosbag2 writes
+rclpy reads it back field for field, tested), from the schemas rosbag2 writes
 (:func:`kp_promp.ros.bag.checked_definition`: the installed interface files, else the committed
 ``msg_schemas/`` texts, which hold ``tf2_msgs/msg/TFMessage``). Type hashes are those of the
 installed type descriptions; TFMessage's (its description is not installed) is computed as rosidl
