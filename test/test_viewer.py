@@ -5,7 +5,8 @@ The client is not the SDK's: it follows the Foxglove WebSocket protocol specific
 ``foxglove.sdk.v1``): JSON text frames with an ``op``, binary frames with a one-byte opcode and
 little-endian integers. ``websockets`` only does the RFC 6455 framing. Payloads are decoded with
 mcap_ros2's CDR decoder from the schemas the server advertises. Around the viewer run a real
-``kp_recorder`` and this process as the robot (joint states and drill poses over Fast DDS).
+``kp_recorder`` and the MuJoCo sim (``sim_bridge``, real time: 1 kHz joint states, the camera's drill
+poses) over Fast DDS.
 """
 
 from __future__ import annotations
@@ -20,22 +21,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseArray, PoseStamped
+from geometry_msgs.msg import PoseArray
 from mcap_ros2._dynamic import generate_dynamic
 from ros_testing import VENV_BIN
-from sensor_msgs.msg import JointState
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from kp_promp import quaternion as quat
-from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, link_kinematics, panda_description_dir
-from kp_promp.ros.common import LATCHED, RELIABLE
+from kp_promp.robot import link_kinematics, panda_description_dir
+from kp_promp.ros.common import LATCHED
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 RECORDER_SERVICES = ["/kp_recorder/start_demo", "/kp_recorder/insert_here", "/kp_recorder/finish_demo",
                      "/kp_recorder/discard_demo"]
 CDR_EMPTY = b"\x00\x01\x00\x00"  # a CDR little-endian encapsulation header and nothing: Trigger's request
-PUBLISH_PERIOD = 0.02  # s between the robot's joint states and poses
 
 
 class FoxgloveClient:
@@ -151,30 +150,13 @@ def response_decoder(client: FoxgloveClient, name: str):
     return decoder(response["schemaName"], response["schema"])
 
 
-class Robot:
-    """This process as the robot: joint states and a drill pose, paced by the clock (no sleeps)."""
+class Spin:
+    """Between a client's receives: this process's ROS callbacks (the test's subscriptions)."""
 
     def __init__(self, ros):
         self.ros = ros
-        self.joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
-        self.drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
-        self.q = np.concatenate([READY_CONFIGURATION + 0.05, [0.035, 0.035]])
-        self.last = 0.0
-        self.sent = 0
 
     def step(self) -> None:
-        now = time.monotonic()
-        if now - self.last >= PUBLISH_PERIOD:
-            self.last = now
-            self.sent += 1
-            stamp = self.ros.node.get_clock().now().to_msg()
-            state = JointState(name=list(JOINT_NAMES), position=self.q.tolist(), velocity=[0.0] * 9)
-            state.header.stamp = stamp
-            self.joints.publish(state)
-            pose = PoseStamped()
-            pose.header.stamp, pose.header.frame_id = stamp, "panda_link0"
-            pose.pose.position.x, pose.pose.position.y, pose.pose.orientation.w = 0.5, -0.3, 1.0
-            self.drill.publish(pose)
         self.ros.executor.spin_once(timeout_sec=0.0)
 
 
@@ -194,12 +176,12 @@ def start_viewer(launch, *args) -> tuple[object, int]:
 
 @pytest.fixture
 def teaching(ros, launch, tmp_path):
-    """A kp_recorder, the robot (this process) and the viewer."""
+    """The sim (real time), a kp_recorder and the viewer."""
     recorder = launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={tmp_path / 'demos'}",
                       "-p", "joint_state_timeout:=5.0", "-p", "frame_timeout:=5.0")
     viewer, port = start_viewer(launch, "-p", "tf_divider:=1", "-p", "service_timeout:=8.0")
-    robot = Robot(ros)
-    return recorder, viewer, port, robot
+    launch("sim_bridge", "--ros-args", "-p", "mode:=realtime")
+    return recorder, viewer, port, Spin(ros)
 
 
 def _transforms(message) -> dict[str, object]:
@@ -207,35 +189,41 @@ def _transforms(message) -> dict[str, object]:
 
 
 def test_live_view_streams_transforms_and_teaches_through_foxglove_services(ros, teaching):
-    recorder, viewer, port, robot = teaching
+    recorder, viewer, port, spin = teaching
     client = FoxgloveClient(port)
     try:
         assert client.wait(lambda: client.server_info is not None, 10.0)
         assert "services" in client.server_info["capabilities"]
         assert client.wait(lambda: {"/tf", "/joint_states", "/robot_description"} <= set(client.channels)
-                           and set(RECORDER_SERVICES) <= set(client.services), 30.0, robot.step), \
+                           and set(RECORDER_SERVICES) <= set(client.services), 30.0, spin.step), \
             (sorted(client.channels), sorted(client.services), viewer.output())
         for topic in ("/tf", "/robot_description", "/joint_states"):
             client.subscribe(topic)
-        tf = channel_decoder(client, "/tf")
+        tf, joint_state = channel_decoder(client, "/tf"), channel_decoder(client, "/joint_states")
 
         def arm():
-            return [m for m in (tf(p) for _, p in client.messages("/tf")) if "panda_link1" in _transforms(m)]
+            return [(log_time, m) for log_time, m in ((t, tf(p)) for t, p in client.messages("/tf"))
+                    if "panda_link1" in _transforms(m)]
 
-        assert client.wait(lambda: len(arm()) >= 3 and client.messages("/robot_description"), 20.0, robot.step)
+        assert client.wait(lambda: len(arm()) >= 3 and client.messages("/robot_description"), 20.0, spin.step)
 
-        # the transforms are the forward kinematics of the joint states this process publishes
+        # the transforms are the forward kinematics of the sim's joint states as the viewer forwards them:
+        # each stamped and logged at the log time of its joint state
         joints, _, transforms = link_kinematics()
-        expected = {child: (t, r) for _, child, t, r in transforms(dict(zip(JOINT_NAMES, robot.q)))}
-        received = _transforms(arm()[-1])
-        assert set(received) == set(expected) == {"panda_link1", "panda_link2", "panda_link3", "panda_link4",
-                                                  "panda_link5", "panda_link6", "panda_link7",
-                                                  "panda_leftfinger", "panda_rightfinger"}
-        for child, (translation, rotation) in expected.items():
-            t = received[child].transform
-            assert np.allclose([t.translation.x, t.translation.y, t.translation.z], translation, atol=1e-12)
-            assert np.allclose(quat.to_matrix([t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w]), rotation,
-                               atol=1e-12)
+        states = {log_time: joint_state(p) for log_time, p in client.messages("/joint_states")}
+        for log_time, message in arm()[-3:]:
+            state = states[log_time]
+            expected = {child: (t, r) for _, child, t, r in transforms(dict(zip(state.name, state.position)))}
+            received = _transforms(message)
+            assert set(received) == set(expected) == {"panda_link1", "panda_link2", "panda_link3", "panda_link4",
+                                                      "panda_link5", "panda_link6", "panda_link7",
+                                                      "panda_leftfinger", "panda_rightfinger"}
+            for child, (translation, rotation) in expected.items():
+                stamp, t = received[child].header.stamp, received[child].transform
+                assert stamp.sec * 1_000_000_000 + stamp.nanosec == log_time
+                assert np.allclose([t.translation.x, t.translation.y, t.translation.z], translation, atol=1e-12)
+                assert np.allclose(quat.to_matrix([t.rotation.x, t.rotation.y, t.rotation.z, t.rotation.w]),
+                                   rotation, atol=1e-12)
         description = channel_decoder(client, "/robot_description")(client.messages("/robot_description")[0][1]).data
         root = ElementTree.fromstring(description)
         assert {j.get("name") for j in root.findall("joint") if j.get("type") != "fixed"} == set(joints)
@@ -243,7 +231,7 @@ def test_live_view_streams_transforms_and_teaches_through_foxglove_services(ros,
         # a mesh of the description, fetched through the server; nothing outside the description's folder
         mesh = next(root.iter("mesh")).get("filename")
         assets = [client.fetch_asset(mesh), client.fetch_asset("file:///etc/hostname")]
-        assert client.wait(lambda: all(a in client.assets for a in assets), 10.0, robot.step)
+        assert client.wait(lambda: all(a in client.assets for a in assets), 10.0, spin.step)
         status, _, data = client.assets[assets[0]]
         package = "package://example-robot-data/"  # the viewer's default: the URDF's own URIs, served by it
         assert mesh.startswith(package)
@@ -256,23 +244,23 @@ def test_live_view_streams_transforms_and_teaches_through_foxglove_services(ros,
         trigger = response_decoder(client, "/kp_recorder/insert_here")
         for name in ("/kp_recorder/start_demo", "/kp_recorder/insert_here"):
             call = client.call(name)
-            assert client.wait(lambda: call in client.responses or call in client.failures, 20.0, robot.step), name
+            assert client.wait(lambda: call in client.responses or call in client.failures, 20.0, spin.step), name
             assert call not in client.failures, client.failures[call]
             service, encoding, payload = client.responses[call]
             assert (service, encoding) == (client.services[name]["id"], "cdr")
             answer = trigger(payload)
             assert answer.success, (name, answer.message, recorder.output())
-        assert client.wait(lambda: keys and len(keys[-1].poses) == 1, 10.0, robot.step), recorder.output()
+        assert client.wait(lambda: keys and len(keys[-1].poses) == 1, 10.0, spin.step), recorder.output()
     finally:
         client.close()
     assert viewer.alive() and recorder.alive()
 
 
 def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teaching):
-    _, viewer, port, robot = teaching
+    _, viewer, port, spin = teaching
     bad = FoxgloveClient(port)
     assert bad.wait(lambda: bad.server_info is not None and "/kp_recorder/insert_here" in bad.services, 20.0,
-                    robot.step), viewer.output()
+                    spin.step), viewer.output()
     insert = bad.services["/kp_recorder/insert_here"]["id"]
     absent = bad.call("/kp_controller/start")  # no controller runs here: answered after service_timeout
     bad.ws.send("not json")
@@ -283,7 +271,7 @@ def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teach
              "json": bad.call("/kp_recorder/insert_here", b"{}", encoding="json"),
              "unknown": bad.call("/kp_recorder/insert_here", service_id=insert + 1000)}
     assert bad.wait(lambda: len(bad.statuses) >= 4 and all(c in bad.failures for c in calls.values()), 20.0,
-                    robot.step), (bad.statuses, bad.failures)
+                    spin.step), (bad.statuses, bad.failures)
     assert all(status["level"] == 2 for status in bad.statuses)
     assert "malformed std_srvs/srv/Trigger request" in bad.failures[calls["malformed"]]["message"]
     assert "Unsupported encoding" in bad.failures[calls["json"]]["message"]
@@ -292,13 +280,13 @@ def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teach
     def serves(client: FoxgloveClient) -> None:
         """Another client gets transforms and the recorder's own answer through the viewer."""
         assert client.wait(lambda: client.server_info is not None and "/tf" in client.channels
-                           and "/kp_recorder/discard_demo" in client.services, 20.0, robot.step)
+                           and "/kp_recorder/discard_demo" in client.services, 20.0, spin.step)
         if "/tf" not in client.subscriptions:
             client.subscribe("/tf")
         count = len(client.messages("/tf"))
-        assert client.wait(lambda: len(client.messages("/tf")) > count + 3, 20.0, robot.step)
+        assert client.wait(lambda: len(client.messages("/tf")) > count + 3, 20.0, spin.step)
         call = client.call("/kp_recorder/discard_demo")
-        assert client.wait(lambda: call in client.responses, 20.0, robot.step), client.failures
+        assert client.wait(lambda: call in client.responses, 20.0, spin.step), client.failures
         answer = response_decoder(client, "/kp_recorder/discard_demo")(client.responses[call][2])
         assert answer.success is False and "no demonstration" in answer.message  # the recorder's own answer
 
@@ -307,12 +295,12 @@ def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teach
         serves(good)  # while the bad client's call waits for a service that is not there
         bad.pump(0.05)
         assert absent not in bad.failures, "the other client was served only after the waiting call"
-        assert bad.wait(lambda: absent in bad.failures, 20.0, robot.step)
+        assert bad.wait(lambda: absent in bad.failures, 20.0, spin.step)
         assert "/kp_controller/start is not available (waited 8 s)" in bad.failures[absent]["message"]
         assert not bad.responses
         # a frame RFC 6455 forbids (FIN, the reserved opcode 0x3, masked, empty): the server drops that connection
         bad.ws.socket.sendall(b"\x83\x80\x00\x00\x00\x00")
-        assert bad.wait(lambda: bad.closed, 10.0, robot.step)
+        assert bad.wait(lambda: bad.closed, 10.0, spin.step)
         serves(good)
     finally:
         good.close()
