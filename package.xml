@@ -15,7 +15,8 @@
   <!-- Every key below resolves with rosdep for Jazzy on Ubuntu 24.04 (noble); the entries,
        with the rosdistro commit they were read from, are in test/data/rosdep_snapshot.yaml and
        test/test_rosdep.py checks this file against them. Python libraries without a rosdep
-       key (mcap, movement_primitives, threadpoolctl, example-robot-data, ...) are not listed
+       key (mcap, movement_primitives, threadpoolctl, example-robot-data, foxglove-sdk (the live
+       view kp_viewer; rosdistro's foxglove-sdk repository releases only the C++ foxglove_bridge), ...) are not listed
        here: pip installs them (README, "not in rosdep"; pinned in requirements/). -->
 
   <buildtool_depend>python3-setuptools</buildtool_depend>
@@ -47,18 +48,25 @@
   <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-mujoco-pip</exec_depend>
+  <!-- mcap's ROS 2 support (a pip rule): the derived channels' CDR encoder (kp_promp/ros/visualization.py)
+       and the tests' independent reader of our bags -->
+  <exec_depend>mcap-ros2-support</exec_depend>
 
   <!-- The tests: pytest with the plugins setup.cfg and the Makefile use, flake8 and colcon
-       (test/test_packaging.py runs both), mcap's ROS 2 decoder (mcap_ros2, the tests' independent
-       reader of our bags; a pip rule) and trajectory_msgs, whose installed interface files
-       test/test_mcap_schemas.py compares with msg_schemas/ -->
+       (test/test_packaging.py runs both) and trajectory_msgs, whose installed interface files
+       test/test_mcap_schemas.py compares with msg_schemas/ (so do visualization_msgs's, below) -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-pytest-xdist</test_depend>
   <test_depend>python3-flake8</test_depend>
   <test_depend>python3-colcon-common-extensions</test_depend>
-  <test_depend>mcap-ros2-support</test_depend>
   <test_depend>trajectory_msgs</test_depend>
+  <!-- visualization_msgs: the markers of the bags and the live view are serialized from the committed
+       ros2msg text (kp_promp/ros/visualization.py); the installed interface files are what
+       tools/gen_msg_schemas.py builds that text from and what test/test_visualization.py reads it back with -->
+  <test_depend>visualization_msgs</test_depend>
+  <!-- test/test_viewer.py: the protocol-level Foxglove WebSocket client -->
+  <test_depend>python3-websockets</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
