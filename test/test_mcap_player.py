@@ -127,10 +127,12 @@ def test_as_fast_as_acknowledged_loses_nothing(ros, launch, tmp_path):
     states = Inbox(ros, JointState, "/joint_states")
     clock = Inbox(ros, Clock, "/clock", QoSProfile(depth=10))
     player = launch("mcap_player", str(path), "--rate", "0", "--clock-frequency", "10", "--wait-for-subscribers")
-    assert ros.spin_until(lambda: len(states.items) == count, 30.0), f"{len(states.items)} of {count} received"
+    # 120 s: a hang guard; paced playback could not be faster than the 30 s recorded
+    assert ros.spin_until(lambda: len(states.items) == count, 120.0), f"{len(states.items)} of {count} received"
     assert _finish(ros, player) == 0
     assert [m.position[0] for m in states.items] == [float(i) for i in range(count)]
-    assert states.arrivals[-1] - states.arrivals[0] < 10.0  # well under the 30 s recorded
+    # not paced: faster than the recorded span (about 1 s idle; 11 s seen at load 10, so no tighter bound)
+    assert states.arrivals[-1] - states.arrivals[0] < 0.9 * (count - 1) * 10 * MS / 1e9
     assert clock.items and clock.items[-1].clock.sec * 10**9 + clock.items[-1].clock.nanosec == T0 + 29_900 * MS
 
 
