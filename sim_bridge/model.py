@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import re
 from functools import lru_cache
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -41,8 +42,8 @@ from kp_promp.robot import (ARM_JOINTS, FINGER_JOINTS, JOINT_FRICTION, ROTOR_INE
 from sim_bridge.camera import CAMERA_IN_HAND, CameraConfig
 from sim_bridge.scenarios import BOXES, DRILL_PARTS, PUSHER_HALF_SIZE, PUSHER_PARK, TABLE_TOP, BoxSpec
 
-__all__ = ["ARMATURE", "FINGER_OPEN_WIDTH", "GRIPPER_KP", "GRIPPER_KV", "JOINT_DAMPING",
-           "build_model"]
+__all__ = ["ARMATURE", "FINGER_OPEN_WIDTH", "GRIPPER_KP", "GRIPPER_KV", "JOINT_DAMPING", "SceneTask",
+           "build_model", "world_geom"]
 
 #: Reflected rotor inertia (kg m^2) of each arm joint: the robot description's.
 ARMATURE = ROTOR_INERTIA
@@ -115,7 +116,13 @@ def _add_actuators(spec: mujoco.MjSpec) -> None:
     gripper.biasprm[:3] = [0.0, -GRIPPER_KP, -GRIPPER_KV]
 
 
-def _world_geom(body: mujoco.MjsBody, **kwargs) -> mujoco.MjsGeom:
+#: What a task scene adds to the lab (the Panda, the table, the boxes, the drill and the pusher): a
+#: function that adds its bodies to the spec, e.g. :func:`sim_bridge.peg_in_hole.add_peg_in_hole`.
+SceneTask = Callable[[mujoco.MjSpec], None]
+
+
+def world_geom(body: mujoco.MjsBody, **kwargs) -> mujoco.MjsGeom:
+    """A geom of the world (table, objects): it touches the robot and other world geoms."""
     geom = body.add_geom(**kwargs)
     geom.contype, geom.conaffinity = _WORLD_CONTYPE, _WORLD_CONAFFINITY
     return geom
@@ -130,7 +137,7 @@ def _add_environment(spec: mujoco.MjSpec) -> None:
     spec.add_material(name="floor_mat", textures=["", "floor_tex"], texrepeat=[6, 6], reflectance=0.05)
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], pos=[0, 0, -0.75],
                    material="floor_mat", contype=0, conaffinity=0)
-    _world_geom(world, name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.65, 0.85, 0.02],
+    world_geom(world, name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.65, 0.85, 0.02],
                 pos=[0.35, 0.0, TABLE_TOP - 0.02], rgba=[0.72, 0.58, 0.42, 1.0], friction=_OBJECT_FRICTION)
     for sx in (-0.25, 0.95):
         for sy in (-0.8, 0.8):
@@ -155,7 +162,7 @@ def _add_box(world: mujoco.MjsBody, box: BoxSpec) -> None:
              "y-": ([outer, half_t, half_h], [0, -box.inner_half - half_t, half_h]),
              "floor": ([box.inner_half, box.inner_half, box.floor_thickness / 2], [0, 0, box.floor_thickness / 2])}
     for name, (size, pos) in walls.items():
-        _world_geom(body, name=f"box_{box.name}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos,
+        world_geom(body, name=f"box_{box.name}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos,
                     rgba=color, friction=_OBJECT_FRICTION)
 
 
@@ -164,21 +171,21 @@ def _add_drill(spec: mujoco.MjSpec) -> None:
     body.add_freejoint(name="drill_free")
     colors = {"drill_base": [0.1, 0.1, 0.1, 1], "drill_chuck": [0.25, 0.25, 0.25, 1]}
     for part in DRILL_PARTS:
-        _world_geom(body, name=part.name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(part.half_size),
+        world_geom(body, name=part.name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(part.half_size),
                     pos=list(part.center), mass=part.mass, rgba=colors.get(part.name, [0.85, 0.45, 0.08, 1]),
                     friction=_OBJECT_FRICTION, condim=4)
 
 
 def _add_pusher(spec: mujoco.MjSpec) -> None:
     body = spec.worldbody.add_body(name="pusher", mocap=True, pos=list(PUSHER_PARK))
-    _world_geom(body, name="pusher_paddle", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PUSHER_HALF_SIZE),
+    world_geom(body, name="pusher_paddle", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PUSHER_HALF_SIZE),
                 rgba=[0.55, 0.55, 0.6, 1], friction=(0.3, 0.005, 0.0001), priority=1)
     body.add_geom(name="pusher_arm", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.015, 0, 0],
                   fromto=[0.02, 0, 0.01, 0.25, 0, 0.30], rgba=[0.55, 0.55, 0.6, 1], contype=0, conaffinity=0)
 
 
 @lru_cache(maxsize=4)
-def _scene_spec(timestep: float) -> mujoco.MjSpec:
+def _scene_spec(timestep: float, task: SceneTask | None) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_string(_urdf_text())
     spec.modelname = "kp_promp_scene"
     spec.option.timestep = timestep
@@ -192,11 +199,16 @@ def _scene_spec(timestep: float) -> mujoco.MjSpec:
     _add_environment(spec)
     _add_drill(spec)
     _add_pusher(spec)
+    if task is not None:
+        task(spec)
     return spec
 
 
-def build_model(timestep: float = 0.001) -> mujoco.MjModel:
+def build_model(timestep: float = 0.001, task: SceneTask | None = None) -> mujoco.MjModel:
     """Compile the scene with the physics ``timestep`` (s); each call returns a new model.
+
+    ``task`` adds a task's bodies to the lab (None: the drill scene alone, whose model it leaves
+    exactly as it is).
 
     The model does not depend on the scenario: the drill's pose, the pusher and the arm's
     configuration are set on the data at reset. It is compiled from the spec directly
@@ -204,4 +216,4 @@ def build_model(timestep: float = 0.001) -> mujoco.MjModel:
     """
     if not (np.isfinite(timestep) and 1e-5 <= timestep <= 0.01):
         raise ValueError(f"timestep: expected 1e-5..0.01 s, got {timestep}")
-    return _scene_spec(float(timestep)).compile()
+    return _scene_spec(float(timestep), task).compile()

@@ -154,7 +154,7 @@ class PandaScene:
         timestep = self.control_period / self.substeps
         if not 1e-5 <= timestep <= 0.01:  # the range build_model accepts, said with the caller's names
             raise ValueError(f"control_period / substeps: {timestep:g} s per physics step, expected 1e-05..0.01 s")
-        self.model = build_model(timestep)
+        self.model = self._build_model(timestep)
         self._friction = self.model.dof_frictionloss.copy()
         self.joint_friction = joint_friction
         self.data = mujoco.MjData(self.model)
@@ -181,6 +181,10 @@ class PandaScene:
         self.model.dof_frictionloss[:] = self._friction if self._joint_friction else 0.0
 
     # ------------------------------------------------------------------ setup
+    def _build_model(self, timestep: float) -> mujoco.MjModel:
+        """The scene's MuJoCo model (a task scene adds its bodies here, see :mod:`sim_bridge.tasks`)."""
+        return build_model(timestep)
+
     def _index_model(self) -> None:
         model = self.model
         joints = [model.joint(name) for name in JOINT_NAMES]

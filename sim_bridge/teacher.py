@@ -130,12 +130,17 @@ class TeachingStyle:
 
 @dataclass(frozen=True, eq=False)
 class Waypoint:
-    """A pose of the plan: a key position (``key``) or a via point; ``action`` grasp/release."""
+    """A pose of the plan: a key position (``key``) or a via point; ``action`` grasp/release.
+
+    ``stop``: the person says "insert here" twice without moving, so the two key positions are
+    identical and the skill rests there (a stop, :mod:`kp_promp.timing`).
+    """
 
     name: str
     pose: Pose
     key: bool = True
     action: str | None = None
+    stop: bool = False
 
 
 def teaching_plan(scenario: Scenario, lift: float = 0.10) -> list[Waypoint]:
@@ -268,7 +273,8 @@ class HandTeacher:
         if waypoint.action:  # let the fingers close or open before going on
             activities.append(self._hold(goal, 0.8))
         if waypoint.key and style.insert_keys:
-            activities.append(self._hold(goal, rng.uniform(0.2, 0.5), ("insert_here",)))
+            inserts = ("insert_here",) * (2 if waypoint.stop else 1)
+            activities.append(self._hold(goal, rng.uniform(0.2, 0.5), inserts))
         return activities
 
     # ------------------------------------------------------------------ the hand
