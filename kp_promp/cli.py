@@ -35,7 +35,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["APPLICATION_GROUP", "applications", "build_parser", "main", "read_key_positions"]
+__all__ = ["APPLICATION_GROUP", "applications", "build_parser", "demonstration_files", "main", "read_key_positions"]
 
 #: Entry-point group of the applications ``kp-promp NAME ...`` runs, declared in setup.py:
 #: ``NAME = module:main`` where ``main(argv)`` takes the arguments after ``NAME``.
@@ -143,10 +143,24 @@ def _context(args: argparse.Namespace):
     return None if args.context is None else _limits(args.context)
 
 
+def demonstration_files(arguments: Sequence[str]) -> list[Path]:
+    """The files named, a folder standing for its ``*.json`` files (sorted); an empty folder is an error."""
+    paths = []
+    for argument in map(Path, arguments):
+        if argument.is_dir():
+            found = sorted(argument.glob("*.json"))
+            if not found:
+                raise ValueError(f"{argument}: a folder without demonstration files (*.json)")
+            paths += found
+        else:
+            paths.append(argument)
+    return paths
+
+
 def cmd_learn(args: argparse.Namespace) -> dict:
     from kp_promp.demonstration import load_demonstrations
     from kp_promp.model import Regularization, learn
-    demos = load_demonstrations(args.demos)
+    demos = load_demonstrations(demonstration_files(args.demos))
     model = learn(demos, args.v_max, args.a_max, frames=args.frames, components=args.components,
                   regularization=Regularization(strength=args.regularization), timing_method=args.timing,
                   rest_at_gripper_actions=args.rest_at_gripper_actions)
@@ -234,7 +248,7 @@ def _core_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]
     plot.set_defaults(run=cmd_plot_basis)
 
     learn = sub.add_parser("learn", help="learn a model from demonstration files (section III)")
-    learn.add_argument("demos", nargs="+", help="demonstration JSON files")
+    learn.add_argument("demos", nargs="+", help="demonstration JSON files, or folders of them")
     learn.add_argument("-o", "--output", required=True, help="model JSON to write")
     _add_limits(learn)
     learn.add_argument("--frames", nargs="*", default=None,

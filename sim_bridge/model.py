@@ -138,7 +138,7 @@ def _add_environment(spec: mujoco.MjSpec) -> None:
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], pos=[0, 0, -0.75],
                    material="floor_mat", contype=0, conaffinity=0)
     world_geom(world, name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.65, 0.85, 0.02],
-                pos=[0.35, 0.0, TABLE_TOP - 0.02], rgba=[0.72, 0.58, 0.42, 1.0], friction=_OBJECT_FRICTION)
+               pos=[0.35, 0.0, TABLE_TOP - 0.02], rgba=[0.72, 0.58, 0.42, 1.0], friction=_OBJECT_FRICTION)
     for sx in (-0.25, 0.95):
         for sy in (-0.8, 0.8):
             world.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.365], pos=[sx, sy, TABLE_TOP - 0.405],
@@ -163,7 +163,7 @@ def _add_box(world: mujoco.MjsBody, box: BoxSpec) -> None:
              "floor": ([box.inner_half, box.inner_half, box.floor_thickness / 2], [0, 0, box.floor_thickness / 2])}
     for name, (size, pos) in walls.items():
         world_geom(body, name=f"box_{box.name}_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, size=size, pos=pos,
-                    rgba=color, friction=_OBJECT_FRICTION)
+                   rgba=color, friction=_OBJECT_FRICTION)
 
 
 def _add_drill(spec: mujoco.MjSpec) -> None:
@@ -172,14 +172,14 @@ def _add_drill(spec: mujoco.MjSpec) -> None:
     colors = {"drill_base": [0.1, 0.1, 0.1, 1], "drill_chuck": [0.25, 0.25, 0.25, 1]}
     for part in DRILL_PARTS:
         world_geom(body, name=part.name, type=mujoco.mjtGeom.mjGEOM_BOX, size=list(part.half_size),
-                    pos=list(part.center), mass=part.mass, rgba=colors.get(part.name, [0.85, 0.45, 0.08, 1]),
-                    friction=_OBJECT_FRICTION, condim=4)
+                   pos=list(part.center), mass=part.mass, rgba=colors.get(part.name, [0.85, 0.45, 0.08, 1]),
+                   friction=_OBJECT_FRICTION, condim=4)
 
 
 def _add_pusher(spec: mujoco.MjSpec) -> None:
     body = spec.worldbody.add_body(name="pusher", mocap=True, pos=list(PUSHER_PARK))
     world_geom(body, name="pusher_paddle", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PUSHER_HALF_SIZE),
-                rgba=[0.55, 0.55, 0.6, 1], friction=(0.3, 0.005, 0.0001), priority=1)
+               rgba=[0.55, 0.55, 0.6, 1], friction=(0.3, 0.005, 0.0001), priority=1)
     body.add_geom(name="pusher_arm", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.015, 0, 0],
                   fromto=[0.02, 0, 0.01, 0.25, 0, 0.30], rgba=[0.55, 0.55, 0.6, 1], contype=0, conaffinity=0)
 

@@ -26,10 +26,20 @@ pub ``sim/drill/status`` std_msgs/String, one JSON object: ``stamp``, ``held`` (
                         (how many since the last reset): ground truth for scoring runs, at
                         ``ground_truth_rate`` (sim time); a divergence publishes one at once
                         (even with the rate 0) with ``diverged`` true.
+pub ``sim/peg_in_hole/status`` std_msgs/String, in a peg-in-hole scenario (``peg*``), with the drill's
+                        status: one JSON object, ``stamp``, the peg's ``tip`` (3 floats, m),
+                        ``depth`` (m below the block's top), ``lateral_error`` (m from the hole's
+                        axis), ``inserted`` (to full depth), ``touching_obstacle`` (the peg),
+                        ``arm_touching_obstacle``, and the steps with such contacts since the
+                        reset, ``obstacle_contacts`` and ``arm_obstacle_contacts``
+                        (:class:`sim_bridge.peg_in_hole.PegStatus`). The task has no frame: no
+                        hole pose is published (the skill runs in the base frame).
 srv ``gripper/command`` std_srvs/SetBool: true = grasp (close with the force limit), false =
                         open. Answers at once; the fingers move over the following periods.
 srv ``~/reset``         std_srvs/Trigger: back to the ``scenario``, ``seed`` and ``camera_*``
                         parameters (read at each reset, so they can be changed at run time first).
+                        A scenario of another task (:mod:`sim_bridge.tasks`) builds that task's
+                        scene (refused while the viewer is open).
 
 Divergence: if the physics diverges anyway (MuJoCo's bad-state warnings, see
 :mod:`sim_bridge.sim`), the scene restarts at the scenario's start with the clock running on,
@@ -106,8 +116,8 @@ from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from kp_promp.ros.common import ThrottledLog, run_node
 from kp_promp.ros.parameters import Spec, declare_parameters
 from sim_bridge.camera import CameraConfig
-from sim_bridge.scenarios import SCENARIO_NAMES
 from sim_bridge.sim import Divergence, PandaScene, SimState
+from sim_bridge.tasks import ALL_SCENARIO_NAMES, TASKS, scene_class
 
 __all__ = ["PARAMETERS", "SimBridgeNode", "main"]
 
@@ -133,7 +143,8 @@ _POSITIVE = {"low": 0.0, "low_open": True}
 PARAMETERS: dict[str, Spec] = {
     "mode": Spec("realtime", "lockstep (one control period per command) or realtime (wall-clock pacing)",
                  choices=_MODES, read_only=True),
-    "scenario": Spec("demo1", "scenario preset (read at each reset)", choices=SCENARIO_NAMES),
+    "scenario": Spec("demo1", "scenario preset of any task: drill demo1.., test1.., handover, random; peg-in-hole "
+                              "peg1.., pegtest1.. (read at each reset)", choices=ALL_SCENARIO_NAMES),
     "seed": Spec(0, "seed of every random element: camera noise and drop-outs, the random layout (read at each "
                     "reset)", low=0),
     "control_period": Spec(0.001, "s of physics per step, i.e. per command in lockstep and per joint state",
@@ -227,6 +238,8 @@ class SimBridgeNode(Node):
         self._drill_pub = self.create_publisher(PoseStamped, "drill/pose", _RELIABLE)
         self._truth_pub = self.create_publisher(PoseStamped, "sim/drill/true_pose", _RELIABLE)
         self._status_pub = self.create_publisher(String, "sim/drill/status", _RELIABLE)
+        self._task_pubs = {task: self.create_publisher(String, f"sim/{task}/status", _RELIABLE)
+                           for task in TASKS if task != PandaScene.task}
         self._truth_period = self._period_of(self._settings["ground_truth_rate"])
         self._next_truth = 0.0
         self._divergences = 0  # of the scene's, reported so far
@@ -264,12 +277,13 @@ class SimBridgeNode(Node):
             raise ConfigurationError(f"control_period / physics_substeps = {timestep:g} s per MuJoCo step: "
                                      "expected 1e-05..0.01 s")
         try:
-            return PandaScene(settings["scenario"], seed=settings["seed"], control_period=settings["control_period"],
-                              substeps=settings["physics_substeps"], grasp_force=settings["grasp_force"],
-                              gripper_speed=settings["gripper_speed"], camera=self._camera_config(settings),
-                              brake_damping=settings["brake_damping"], joint_friction=settings["joint_friction"],
-                              max_hand_force=settings["max_hand_force"],
-                              max_hand_torque=settings["max_hand_torque"])
+            return scene_class(settings["scenario"])(
+                settings["scenario"], seed=settings["seed"], control_period=settings["control_period"],
+                substeps=settings["physics_substeps"], grasp_force=settings["grasp_force"],
+                gripper_speed=settings["gripper_speed"], camera=self._camera_config(settings),
+                brake_damping=settings["brake_damping"], joint_friction=settings["joint_friction"],
+                max_hand_force=settings["max_hand_force"],
+                max_hand_torque=settings["max_hand_torque"])
         except (TypeError, ValueError) as error:
             raise ConfigurationError(str(error)) from error
 
@@ -359,6 +373,13 @@ class SimBridgeNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             scenario, seed = self._settings["scenario"], self._settings["seed"]
+            if scene_class(scenario) is not type(self.scene):  # another task: its own scene
+                if self._viewer is not None:
+                    response.success = False
+                    response.message = (f"scenario {scenario!r} is a task of its own: the viewer shows this scene, "
+                                        "restart the node with the new scenario")
+                    return response
+                self.scene = self._make_scene()
             self.scene.camera_config = self._camera_config(self._settings)
             state = self.scene.reset(scenario, seed)
             self._inputs = _Inputs()
@@ -429,6 +450,9 @@ class SimBridgeNode(Node):
             "gripper_width": self.scene.gripper_width, "grasping": self.scene.grasping,
             "diverged": divergence is not None, "divergence": None if divergence is None else divergence.reason,
             "divergences": len(self.scene.divergences)})))
+        task = self.scene.task_status()
+        if task is not None:
+            self._task_pubs[self.scene.task].publish(String(data=json.dumps({"stamp": self.scene.time, **task})))
 
     def _publish(self, state: SimState) -> None:
         stamp = _stamp(state.time)

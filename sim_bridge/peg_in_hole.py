@@ -207,6 +207,8 @@ class PegInHoleScene(PandaScene):
     obstacle are counted at every step.
     """
 
+    task = "peg_in_hole"
+
     def __init__(self, scenario: str | Scenario = "peg1", *args, **kwargs):
         super().__init__(make_peg_scenario(scenario), *args, **kwargs)
 

@@ -27,7 +27,7 @@ import json
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -127,13 +127,16 @@ def _deviation(model: KPModel, controller: SkillController, position: NDArray) -
 
 
 def run_trial(model: KPModel, scenario: str, seed: int, shoves: Sequence[Shove] | None = None,
-              gains: ControllerGains = GAINS) -> TrialResult:
+              gains: ControllerGains = GAINS, observe: Callable[[PegInHoleScene], None] | None = None
+              ) -> TrialResult:
     """Run the skill once from ``scenario``'s start; ``shoves`` default to :func:`draw_shoves` of ``seed``.
 
-    The shoves' window is the motion (0.5 s after the start to the end of the last segment).
+    The shoves' window is the motion: they start from 0.5 s on and end by the end of the last
+    segment (the insertion) at the latest.
+    ``observe`` is called with the scene after every step (e.g. to render it).
     """
     if shoves is None:
-        shoves = draw_shoves(np.random.default_rng(seed), (0.5, model.basis.duration - DURATION_RANGE[1]))
+        shoves = draw_shoves(np.random.default_rng(seed), (0.5, model.basis.duration))
     scene = PegInHoleScene(scenario, seed=seed)
     controller = SkillController(model, gains, robot=panda_model(), dt=scene.control_period)
     state = scene.state()
@@ -152,6 +155,8 @@ def run_trial(model: KPModel, scenario: str, seed: int, shoves: Sequence[Shove] 
             samples.append((t, *_deviation(model, controller, result.position)))
         state = scene.step(result.torque)
         step += 1
+        if observe is not None:
+            observe(scene)
         if result.done and done_at is None:
             done_at = scene.time
     scene.set_hand_wrench(np.zeros(3))

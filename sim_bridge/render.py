@@ -10,11 +10,13 @@ Command line (writes the pictures of the README)::
 
     python -m sim_bridge.render scene  --out docs/scene.png
     python -m sim_bridge.render pusher --out docs/pusher.gif
+    python -m sim_bridge.render peg    --out docs/peg_in_hole.gif
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from dataclasses import dataclass
@@ -30,6 +32,7 @@ from kp_promp.transforms import Pose, interpolate
 from sim_bridge.control import JointImpedanceIK
 from sim_bridge.scenarios import GRASP_IN_DRILL, PREGRASP_IN_DRILL, PUSHER_PARK
 from sim_bridge.sim import PandaScene
+from sim_bridge.tasks import scene_class
 
 __all__ = ["VIEWS", "FrameRecorder", "RenderingUnavailable", "SceneRenderer", "View", "render_replay",
            "rendering_available", "save_gif", "save_png", "save_png_frames"]
@@ -50,7 +53,8 @@ class View:
 
 
 VIEWS: dict[str, View] = {"overview": View((0.35, 0.0, 0.15), 2.0, 150.0, -28.0),
-                          "workspace": View((0.42, -0.12, 0.25), 1.75, 135.0, -22.0)}
+                          "workspace": View((0.42, -0.12, 0.25), 1.75, 135.0, -22.0),
+                          "peg_in_hole": View((0.45, -0.18, 0.18), 1.25, 215.0, -22.0)}
 
 
 @lru_cache(maxsize=1)
@@ -169,8 +173,8 @@ def render_replay(scenario: str, samples: Iterable[tuple[float, NDArray, Pose]],
 
 
 def render_scene(path: Path, scenario: str = "handover", width: int = 960, height: int = 640) -> Path:
-    """A still of the scene at the start of ``scenario``."""
-    scene = PandaScene(scenario)
+    """A still of the scene at the start of ``scenario`` (of any task)."""
+    scene = scene_class(scenario)(scenario)
     with SceneRenderer(scene, width, height, "overview") as renderer:
         return save_png(renderer.render(), path)
 
@@ -200,16 +204,31 @@ def render_pusher(path: Path, width: int = 480, height: int = 320, fps: float = 
     return save_gif(recorder.frames, path, fps)
 
 
+def render_peg(path: Path, width: int = 480, height: int = 320, fps: float = 10.0) -> Path:
+    """The first shoved peg-in-hole trial of the README's table (``pegtest1``, seed 0), rendered as it runs."""
+    from sim_bridge.peg_trials import learn_peg_model, run_trial  # the learned skill: only for this picture
+    recorder = None
+    with contextlib.ExitStack() as stack:
+        def capture(scene: PandaScene) -> None:
+            nonlocal recorder
+            if recorder is None:
+                recorder = FrameRecorder(stack.enter_context(SceneRenderer(scene, width, height, "peg_in_hole")), fps)
+            recorder.capture()
+
+        run_trial(learn_peg_model(), "pegtest1", 0, observe=capture)
+    return save_gif(recorder.frames, path, fps)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge.render", description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("scene", "pusher"))
+    parser.add_argument("what", choices=("scene", "pusher", "peg"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     available, reason = rendering_available()
     if not available:
         print(f"sim_bridge.render: {reason}", file=sys.stderr)
         return 3
-    path = render_scene(args.out) if args.what == "scene" else render_pusher(args.out)
+    path = {"scene": render_scene, "pusher": render_pusher, "peg": render_peg}[args.what](args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB)")
     return 0
 

@@ -134,7 +134,11 @@ class PandaScene:
     ----------
     divergences : list of Divergence
         Every divergence since the last :meth:`reset`, oldest first.
+    task : str
+        The task of the scene (class attribute; task scenes subclass this one, :mod:`sim_bridge.tasks`).
     """
+
+    task = "drill"
 
     def __init__(self, scenario: str | Scenario = "demo1", seed: int = 0, control_period: float = 0.001,
                  substeps: int = 1, grasp_force: float = 30.0, gripper_speed: float = 0.1,
@@ -401,6 +405,10 @@ class PandaScene:
     def drill_pose(self) -> Pose:
         """True pose of the drill frame."""
         return Pose(self.data.xpos[self._drill_body].copy(), ros_quat(self.data.xquat[self._drill_body]))
+
+    def task_status(self) -> dict | None:
+        """Ground truth of a task scene for scoring, as JSON data (the drill's is :meth:`drill_status`)."""
+        return None
 
     def camera_measurements(self) -> list[DrillMeasurement]:
         """The wrist camera's drill estimates delivered since the last call (see :mod:`camera`)."""
