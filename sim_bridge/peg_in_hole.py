@@ -13,13 +13,15 @@ Geometry (all in ``panda_link0``, m)
   shove, which the task is not about; the fingers still close on it (they touch it) and its
   weight is not compensated by the sim (a payload, as on the robot: the controller carries it).
 * **Hole block**: 80 x 80 x 60 mm on the table at :data:`HOLE_CENTER`, a blind hole
-  :data:`HOLE_DEPTH` deep. The hole's wall is a 24-sided prism (MuJoCo collides convex shapes
+  :data:`HOLE_DEPTH` deep with a 2.5 mm 45 degree chamfer at its mouth (:data:`CHAMFER`, the
+  lead-in of a machined hole). The hole's wall is a 24-sided prism (MuJoCo collides convex shapes
   only) whose faces lie at :data:`HOLE_RADIUS` from the axis: the clearance on the diameter is
   0.8 mm at the faces and 0.98 mm at the corners (:func:`diametral_clearance`), within the 1 mm
   of a tight fit. Peg-hole friction 0.3 (dry steel).
-* **Obstacle**: a 60 x 60 x 300 mm post between the start area (in front of the robot, around
-  the ready pose) and the hole: the straight line from any start to the hole passes through it;
-  the taught key positions go around its far side.
+* **Obstacle**: a wall 400 mm long, 20 mm thick and 280 mm high between the start area (in front
+  of the robot, around the ready pose, on its left) and the hole (on its right): the straight line
+  from a start to the hole passes through it; the taught key positions go over it (the peg's tip
+  10 cm above its top).
 
 Key positions (:func:`teaching_plan`): the start, one beside the obstacle, one above the hole
 (taught twice without moving: a stop, so that the skill rests there and the insertion that
@@ -35,16 +37,18 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from kp_promp.robot import READY_CONFIGURATION
 from kp_promp.transforms import Pose
+from sim_bridge.geometry import mj_quat
 from sim_bridge.model import build_model, world_geom
 from sim_bridge.scenarios import TABLE_TOP, TOP_DOWN, Scenario
 from sim_bridge.sim import PandaScene, SimState
 from kp_promp.demonstration import Demonstration
 from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
 
-__all__ = ["ABOVE_HOLE", "AROUND_OBSTACLE", "BLOCK_TOP", "HOLE_CENTER", "HOLE_DEPTH", "HOLE_RADIUS", "HOLE_SIDES",
+__all__ = ["ABOVE_HOLE", "AROUND_OBSTACLE", "BLOCK_TOP", "CHAMFER", "HOLE_CENTER", "HOLE_DEPTH", "HOLE_RADIUS", "HOLE_SIDES",
            "INSERTED", "INSERTION_TOLERANCE", "OBSTACLE_CENTER", "OBSTACLE_HALF_SIZE", "PEG_DEMO_SCENARIOS",
            "PEG_LENGTH", "PEG_MASS", "PEG_RADIUS", "PEG_SCENARIO_NAMES", "PEG_STYLE", "PEG_TEST_SCENARIOS",
            "PEG_TIP_IN_TCP", "PegInHoleScene", "PegStatus", "add_peg_in_hole", "diametral_clearance",
@@ -62,9 +66,11 @@ HOLE_SIDES = 24
 #: Distance (m) of the hole's faces from its axis (inscribed radius of the prism).
 HOLE_RADIUS = 0.0104
 HOLE_DEPTH = 0.030
+#: Width (m) of the 45 degree chamfer at the hole's mouth (a lead-in, as machined holes have).
+CHAMFER = 0.0025
 BLOCK_TOP = TABLE_TOP + 0.060
 _BLOCK_HALF = 0.040
-_RING_THICKNESS = 0.008
+_RING_THICKNESS = 0.010
 #: Insertion counts as full depth when the tip is at most this far (m) above the hole's bottom.
 INSERTION_TOLERANCE = 0.002
 
@@ -77,8 +83,11 @@ ABOVE_HOLE = Pose(np.array([*HOLE_CENTER, BLOCK_TOP + 0.040 + PEG_TIP_IN_TCP]), 
 INSERTED = Pose(np.array([*HOLE_CENTER, BLOCK_TOP - HOLE_DEPTH + PEG_TIP_IN_TCP]), TOP_DOWN)
 #: How far (m) below the hole's bottom the teacher aims when pushing the peg home.
 _PUSH_HOME = 0.004
-#: Experts teach this task (the paper's): placement and orientation errors of 2 mm and 0.6 degrees.
-PEG_STYLE = TeachingStyle(speed=0.10, placement_noise=0.002, orientation_noise=0.01)
+#: Experts teach this task (the paper's): they aim with errors of 2 mm and 0.6 degrees, settle within
+#: 1.5 mm, and hold the hand's orientation five times as stiffly as the drill's teachers (with their
+#: 12 Nm/rad the arm's friction tilted the peg by 3-6 degrees above the hole: 5 mm at its tip).
+PEG_STYLE = TeachingStyle(speed=0.10, placement_noise=0.002, orientation_noise=0.01, settle_tolerance=0.0015,
+                          rotational_stiffness=60.0, rotational_damping=3.0, max_torque=6.0)
 _PARKED_DRILL = Pose.from_xyz_yaw(0.85, 0.72, TABLE_TOP, np.pi)
 
 
@@ -103,27 +112,43 @@ def add_peg_in_hole(spec: mujoco.MjSpec) -> None:
 
 
 def _add_hole_block(world: mujoco.MjsBody) -> None:
-    """A base under the hole, a ring of boxes whose inner faces make the hole, four outer walls."""
+    """A base under the hole, rings of boxes whose inner faces make the hole and its chamfer, four outer walls."""
     body = world.add_body(name="hole_block", pos=[*HOLE_CENTER, TABLE_TOP])
-    color, bottom = [0.35, 0.38, 0.42, 1.0], BLOCK_TOP - HOLE_DEPTH - TABLE_TOP
-    block = {"name": None, "type": mujoco.mjtGeom.mjGEOM_BOX, "rgba": color, "friction": _PEG_FRICTION}
-    world_geom(body, **{**block, "name": "hole_base"}, size=[_BLOCK_HALF, _BLOCK_HALF, bottom / 2],
-               pos=[0, 0, bottom / 2])
-    half_t, half_h = _RING_THICKNESS / 2, HOLE_DEPTH / 2
-    half_w = (HOLE_RADIUS + _RING_THICKNESS) * np.tan(np.pi / HOLE_SIDES) * 1.05  # neighbours overlap
-    for k in range(HOLE_SIDES):
-        angle = 2 * np.pi * k / HOLE_SIDES
-        radius = HOLE_RADIUS + half_t
-        world_geom(body, **{**block, "name": f"hole_wall{k}"}, size=[half_t, half_w, half_h],
-                   pos=[radius * np.cos(angle), radius * np.sin(angle), bottom + half_h],
-                   quat=[np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
-    inner = HOLE_RADIUS + 0.6 * _RING_THICKNESS  # inside the ring's outer faces: no gap at the diagonals
-    half_x = (_BLOCK_HALF - inner) / 2
+    bottom = BLOCK_TOP - HOLE_DEPTH - TABLE_TOP
+    block = {"type": mujoco.mjtGeom.mjGEOM_BOX, "rgba": [0.35, 0.38, 0.42, 1.0], "friction": _PEG_FRICTION}
+    world_geom(body, **block, name="hole_base", size=[_BLOCK_HALF, _BLOCK_HALF, bottom / 2], pos=[0, 0, bottom / 2])
+    wall = HOLE_DEPTH - CHAMFER
+    # the hole's wall below the chamfer, a ring around the chamfer, and the chamfer's 45 degree faces
+    _ring(body, block, "hole_wall", HOLE_RADIUS, _RING_THICKNESS, bottom, wall)
+    _ring(body, block, "hole_rim", HOLE_RADIUS + CHAMFER, _RING_THICKNESS - CHAMFER, bottom + wall, CHAMFER)
+    half_t = 0.0015
+    half_slope = CHAMFER / np.sqrt(2.0)
+    for k, angle in enumerate(2 * np.pi * np.arange(HOLE_SIDES) / HOLE_SIDES):
+        # the box's x axis is the face's normal into the material (outwards and down), its z axis up the slope
+        radius = HOLE_RADIUS + CHAMFER / 2 + half_t / np.sqrt(2.0)
+        height = BLOCK_TOP - TABLE_TOP - CHAMFER / 2 - half_t / np.sqrt(2.0)
+        turn = Rotation.from_euler("zy", [angle, np.pi / 4])
+        half_w = (HOLE_RADIUS + CHAMFER) * np.tan(np.pi / HOLE_SIDES) * 1.05
+        world_geom(body, **block, name=f"hole_chamfer{k}", size=[half_t, half_w, half_slope],
+                   pos=[radius * np.cos(angle), radius * np.sin(angle), height], quat=mj_quat(turn.as_quat()))
+    inner = HOLE_RADIUS + CHAMFER + 0.001  # beyond the chamfer, inside the rings (no gap at the diagonals)
+    half_x, half_h = (_BLOCK_HALF - inner) / 2, HOLE_DEPTH / 2
     for name, size, pos in (("x+", [half_x, _BLOCK_HALF, half_h], [inner + half_x, 0, bottom + half_h]),
                             ("x-", [half_x, _BLOCK_HALF, half_h], [-inner - half_x, 0, bottom + half_h]),
                             ("y+", [inner, half_x, half_h], [0, inner + half_x, bottom + half_h]),
                             ("y-", [inner, half_x, half_h], [0, -inner - half_x, bottom + half_h])):
-        world_geom(body, **{**block, "name": f"hole_side{name}"}, size=size, pos=pos)
+        world_geom(body, **block, name=f"hole_side{name}", size=size, pos=pos)
+
+
+def _ring(body: mujoco.MjsBody, block: dict, name: str, radius: float, thickness: float, bottom: float,
+          height: float) -> None:
+    """:data:`HOLE_SIDES` boxes whose inner faces are the sides of a prism of inscribed ``radius``."""
+    half_t, half_h = thickness / 2, height / 2
+    half_w = (radius + thickness) * np.tan(np.pi / HOLE_SIDES) * 1.05  # neighbours overlap
+    for k, angle in enumerate(2 * np.pi * np.arange(HOLE_SIDES) / HOLE_SIDES):
+        world_geom(body, **block, name=f"{name}{k}", size=[half_t, half_w, half_h],
+                   pos=[(radius + half_t) * np.cos(angle), (radius + half_t) * np.sin(angle), bottom + half_h],
+                   quat=[np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
 
 
 def teaching_plan() -> list[Waypoint]:

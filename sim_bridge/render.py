@@ -54,7 +54,7 @@ class View:
 
 VIEWS: dict[str, View] = {"overview": View((0.35, 0.0, 0.15), 2.0, 150.0, -28.0),
                           "workspace": View((0.42, -0.12, 0.25), 1.75, 135.0, -22.0),
-                          "peg_in_hole": View((0.45, -0.18, 0.18), 1.25, 215.0, -22.0)}
+                          "peg_in_hole": View((0.42, -0.14, 0.26), 1.45, 122.0, -20.0)}
 
 
 @lru_cache(maxsize=1)
