@@ -48,18 +48,20 @@ from sim_bridge.sim import PandaScene, SimState
 from kp_promp.demonstration import Demonstration
 from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
 
-__all__ = ["ABOVE_HOLE", "AROUND_OBSTACLE", "BLOCK_TOP", "CHAMFER", "HOLE_CENTER", "HOLE_DEPTH", "HOLE_RADIUS", "HOLE_SIDES",
-           "INSERTED", "INSERTION_TOLERANCE", "OBSTACLE_CENTER", "OBSTACLE_HALF_SIZE", "PEG_DEMO_SCENARIOS",
-           "PEG_LENGTH", "PEG_MASS", "PEG_RADIUS", "PEG_SCENARIO_NAMES", "PEG_STYLE", "PEG_TEST_SCENARIOS",
-           "PEG_TIP_IN_TCP", "PegInHoleScene", "PegStatus", "add_peg_in_hole", "diametral_clearance",
-           "make_peg_scenario", "teach", "teaching_plan"]
+__all__ = ["ABOVE_HOLE", "AROUND_OBSTACLE", "BLOCK_TOP", "CHAMFER", "HOLE_CENTER", "HOLE_DEPTH", "HOLE_RADIUS",
+           "HOLE_SIDES", "INSERTED", "INSERTION_TOLERANCE", "OBSTACLE_CENTER", "OBSTACLE_HALF_SIZE",
+           "PEG_DEMO_SCENARIOS", "PEG_FRICTION", "PEG_LENGTH", "PEG_MASS", "PEG_RADIUS", "PEG_SCENARIO_NAMES",
+           "PEG_STYLE", "PEG_TEST_SCENARIOS", "PEG_TIP_IN_TCP", "PegInHoleScene", "PegStatus", "add_peg_in_hole",
+           "diametral_clearance", "make_peg_scenario", "teach", "teaching_plan"]
 
 PEG_RADIUS = 0.010
 PEG_LENGTH = 0.100
 PEG_MASS = 0.23
 #: Distance (m) of the peg's tip beyond the TCP, along the TCP's z axis.
 PEG_TIP_IN_TCP = 0.07
-_PEG_FRICTION = (0.3, 0.005, 0.0001)
+#: Sliding friction of the peg on the hole block: dry steel (oiled: about 0.15).
+PEG_FRICTION = 0.3
+_PEG_FRICTION = (PEG_FRICTION, 0.005, 0.0001)
 
 HOLE_CENTER = (0.56, -0.33)
 HOLE_SIDES = 24
@@ -227,15 +229,22 @@ class PegStatus:
 class PegInHoleScene(PandaScene):
     """The :class:`~sim_bridge.sim.PandaScene` of the peg-in-hole task (see the module docstring).
 
-    Takes the same arguments; ``scenario`` is one of :data:`PEG_SCENARIO_NAMES` (or a Scenario).
-    The hand starts closed on the peg. :meth:`peg_status` scores an insertion; contacts with the
-    obstacle are counted at every step.
+    Takes the same arguments; ``scenario`` is one of :data:`PEG_SCENARIO_NAMES` (or a Scenario),
+    ``peg_friction`` the sliding friction between the peg and the block. The hand starts closed on
+    the peg. :meth:`peg_status` scores an insertion; contacts with the obstacle are counted at every
+    step.
     """
 
     task = "peg_in_hole"
 
-    def __init__(self, scenario: str | Scenario = "peg1", *args, **kwargs):
+    def __init__(self, scenario: str | Scenario = "peg1", *args, peg_friction: float = PEG_FRICTION, **kwargs):
+        if not (np.isfinite(peg_friction) and 0.0 <= peg_friction <= 2.0):
+            raise ValueError(f"peg_friction: expected 0..2, got {peg_friction!r}")
         super().__init__(make_peg_scenario(scenario), *args, **kwargs)
+        model = self.model  # MuJoCo takes the larger of two geoms' frictions: set both sides
+        touching = [g for g in range(model.ngeom)
+                    if model.geom(g).name == "peg" or model.geom(g).name.startswith("hole_")]
+        model.geom_friction[touching, 0] = peg_friction
 
     def _build_model(self, timestep: float) -> mujoco.MjModel:
         return build_model(timestep, add_peg_in_hole)

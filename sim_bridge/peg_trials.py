@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, learn
 from kp_promp.skill import ControllerGains, SkillController
-from sim_bridge.peg_in_hole import PEG_MASS, PEG_TEST_SCENARIOS, PegInHoleScene, PegStatus
+from sim_bridge.peg_in_hole import PEG_FRICTION, PEG_MASS, PEG_TEST_SCENARIOS, PegInHoleScene, PegStatus
 from sim_bridge.study.scene import panda_model
 
 __all__ = ["A_MAX", "GAINS", "RECOVERY_MARGIN", "SHOVES_PER_TRIAL", "Shove", "TrialResult", "V_MAX", "demo_paths",
@@ -127,17 +127,18 @@ def _deviation(model: KPModel, controller: SkillController, position: NDArray) -
 
 
 def run_trial(model: KPModel, scenario: str, seed: int, shoves: Sequence[Shove] | None = None,
-              gains: ControllerGains = GAINS, observe: Callable[[PegInHoleScene], None] | None = None
-              ) -> TrialResult:
+              gains: ControllerGains = GAINS, observe: Callable[[PegInHoleScene], None] | None = None,
+              peg_friction: float = PEG_FRICTION) -> TrialResult:
     """Run the skill once from ``scenario``'s start; ``shoves`` default to :func:`draw_shoves` of ``seed``.
 
     The shoves' window is the motion: they start from 0.5 s on and end by the end of the last
     segment (the insertion) at the latest.
-    ``observe`` is called with the scene after every step (e.g. to render it).
+    ``observe`` is called with the scene after every step (e.g. to render it); ``peg_friction``
+    is the peg's on the block (:class:`~sim_bridge.peg_in_hole.PegInHoleScene`).
     """
     if shoves is None:
         shoves = draw_shoves(np.random.default_rng(seed), (0.5, model.basis.duration))
-    scene = PegInHoleScene(scenario, seed=seed)
+    scene = PegInHoleScene(scenario, seed=seed, peg_friction=peg_friction)
     controller = SkillController(model, gains, robot=panda_model(), dt=scene.control_period)
     state = scene.state()
     for event in controller.start(state.position[:7], state.velocity[:7], {}):
@@ -191,10 +192,11 @@ def _score_shoves(record: TrialResult, shoves: Sequence[Shove], samples: NDArray
         record.recovery_time.append(float(times[back][0] - released) if back.any() else None)
 
 
-def run_trials(model: KPModel, scenarios: Sequence[str] | None = None, seed: int = 0) -> list[TrialResult]:
+def run_trials(model: KPModel, scenarios: Sequence[str] | None = None, seed: int = 0,
+               peg_friction: float = PEG_FRICTION) -> list[TrialResult]:
     """One trial per scenario (default: the 10 unseen starts), trial k seeded ``seed + k``."""
     names = [s.name for s in PEG_TEST_SCENARIOS] if scenarios is None else list(scenarios)
-    return [run_trial(model, name, seed + k) for k, name in enumerate(names)]
+    return [run_trial(model, name, seed + k, peg_friction=peg_friction) for k, name in enumerate(names)]
 
 
 def format_table(results: Sequence[TrialResult]) -> str:
@@ -225,6 +227,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"how many of the {len(PEG_TEST_SCENARIOS)} unseen starts to run")
     parser.add_argument("--seed", type=int, default=0, help="seed of trial 1 (trial k: seed + k - 1)")
     parser.add_argument("--demos", type=Path, help="folder of demonstrations (default: the bundled ones)")
+    parser.add_argument("--peg-friction", type=float, default=PEG_FRICTION,
+                        help=f"sliding friction of the peg on the block (default {PEG_FRICTION}: dry steel)")
     parser.add_argument("--json", type=Path, help="write the results as JSON here")
     args = parser.parse_args(argv)
     if not 1 <= args.trials <= len(PEG_TEST_SCENARIOS):
@@ -234,7 +238,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         print(f"peg_trials: error: {error}", file=sys.stderr)
         return 2
-    results = run_trials(model, [s.name for s in PEG_TEST_SCENARIOS[:args.trials]], args.seed)
+    try:
+        results = run_trials(model, [s.name for s in PEG_TEST_SCENARIOS[:args.trials]], args.seed, args.peg_friction)
+    except ValueError as error:
+        print(f"peg_trials: error: {error}", file=sys.stderr)
+        return 2
     print(format_table(results))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

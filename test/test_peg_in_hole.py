@@ -14,12 +14,11 @@ from kp_promp.demonstration import load_demonstrations
 from kp_promp.transforms import Pose
 from sim_bridge.control import JointImpedanceIK, LinearMotion
 from sim_bridge.lockstep import LockstepDriver
-from sim_bridge.peg_in_hole import (ABOVE_HOLE, BLOCK_TOP, HOLE_CENTER, HOLE_DEPTH, HOLE_RADIUS, INSERTED,
+from sim_bridge.peg_in_hole import (ABOVE_HOLE, BLOCK_TOP, CHAMFER, HOLE_CENTER, HOLE_DEPTH, HOLE_RADIUS, INSERTED,
                                     INSERTION_TOLERANCE, OBSTACLE_CENTER, OBSTACLE_HALF_SIZE, PEG_DEMO_SCENARIOS,
                                     PEG_RADIUS, PEG_TEST_SCENARIOS, PEG_TIP_IN_TCP, PegInHoleScene,
                                     diametral_clearance, make_peg_scenario)
-from sim_bridge.peg_trials import (DURATION_RANGE, FORCE_RANGE, Shove, demo_paths, draw_shoves, learn_peg_model,
-                                   run_trial)
+from sim_bridge.peg_trials import DURATION_RANGE, FORCE_RANGE, demo_paths, draw_shoves, learn_peg_model, run_trial
 from sim_bridge.sim import PandaScene
 from sim_bridge.tasks import ALL_SCENARIO_NAMES, scene_class, task_of
 
@@ -140,20 +139,25 @@ def test_shoves_are_drawn_within_the_bounds():
 
 @pytest.mark.parametrize("k", [0, 4, 8])
 def test_shoved_reproductions_from_unseen_starts_insert_without_touching_the_obstacle(model, k):
-    result = run_trial(model, PEG_TEST_SCENARIOS[k].name, seed=100 + k)
+    """Three trials of the README's table (same starts, same seeds, so the same shoves)."""
+    result = run_trial(model, PEG_TEST_SCENARIOS[k].name, seed=k)
     assert result.reason == ""
     assert result.inserted, result
     assert result.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
+    assert result.lateral_error < HOLE_RADIUS - PEG_RADIUS + 1e-4
     assert result.obstacle_contacts == 0 and result.arm_obstacle_contacts == 0
     assert min(result.max_deviation) > 0.01, "the shoves push the arm off its path"
     assert all(t is not None for t in result.recovery_time), "and it comes back"
 
 
-def test_a_shove_into_the_hole_block_is_what_fails(model):
-    """The score can fail: a shove of 40 N down and sideways held through the insertion keeps the peg out."""
-    hold = Shove(model.basis.duration - 1.2, 3.0, np.array([0.0, 25.0, -30.0]))
-    result = run_trial(model, PEG_TEST_SCENARIOS[1].name, seed=1, shoves=(hold,))
-    assert not result.inserted and result.depth < HOLE_DEPTH - INSERTION_TOLERANCE
+def test_the_failure_under_a_shove_while_inserting_is_friction_on_the_block(model):
+    """The table's failure (pegtest10): a shove as the insertion begins leaves the dry peg on the block's top,
+    off the chamfer, pressed down by the descending reference; the same shoves with an oiled peg insert."""
+    dry = run_trial(model, "pegtest10", seed=9)
+    assert not dry.inserted and abs(dry.depth) < 0.001
+    assert HOLE_RADIUS + CHAMFER < dry.lateral_error < 0.02
+    oiled = run_trial(model, "pegtest10", seed=9, peg_friction=0.15)
+    assert oiled.inserted and oiled.obstacle_contacts == 0
 
 
 def test_the_sim_node_runs_the_peg_scene_and_publishes_its_status(ros, launch):
