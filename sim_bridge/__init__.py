@@ -3,6 +3,9 @@
 :class:`sim_bridge.sim.PandaScene` is the physics without ROS, :mod:`sim_bridge.node` the
 ``sim_bridge`` node, :mod:`sim_bridge.teacher` the scripted kinesthetic teacher, and
 :mod:`sim_bridge.scenarios` the scene's constants (drill frame, grasp, boxes, presets).
+Other tasks add a module each: :mod:`sim_bridge.peg_in_hole` (scene, presets, teaching) with
+:mod:`sim_bridge.peg_trials` (shoved reproductions); :mod:`sim_bridge.tasks` maps a scenario
+name to its task's scene.
 """
 
 import os
