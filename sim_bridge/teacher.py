@@ -133,7 +133,10 @@ class Waypoint:
     """A pose of the plan: a key position (``key``) or a via point; ``action`` grasp/release.
 
     ``stop``: the person says "insert here" twice without moving, so the two key positions are
-    identical and the skill rests there (a stop, :mod:`kp_promp.timing`).
+    identical and the skill rests there (a stop, :mod:`kp_promp.timing`). In-process
+    (:func:`teach_in_scene`) both events read the same state; through the recorder two calls can
+    read two joint states micrometres apart, more than the timing's stop tolerance (1e-6 m), and
+    then make no stop.
     """
 
     name: str
