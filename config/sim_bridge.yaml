@@ -5,7 +5,7 @@ sim_bridge:
   ros__parameters:
     # lockstep (one control period per command) or realtime (wall-clock pacing) [one of lockstep, realtime; read-only]
     mode: "realtime"
-    # scenario preset of any task: drill demo1.., test1.., handover, random; peg-in-hole peg1.., pegtest1.. (read at each reset) [one of demo1, demo2, demo3, demo4, demo5, demo6, demo7, demo8, test1, test2, test3, test4, test5, handover, random, peg1, peg2, peg3, peg4, peg5, peg6, peg7, peg8, pegtest1, pegtest2, pegtest3, pegtest4, pegtest5, pegtest6, pegtest7, pegtest8, pegtest9, pegtest10]
+    # scenario preset of any task: drill demo1.., test1.., handover, random; peg-in-hole peg1.., pegtest1..; plate pushing plate1.. (read at each reset) [one of demo1, demo2, demo3, demo4, demo5, demo6, demo7, demo8, test1, test2, test3, test4, test5, handover, random, peg1, peg2, peg3, peg4, peg5, peg6, peg7, peg8, pegtest1, pegtest2, pegtest3, pegtest4, pegtest5, pegtest6, pegtest7, pegtest8, pegtest9, pegtest10, plate1, plate2, plate3, plate4, plate5, plate6, plate7, plate8]
     scenario: "demo1"
     # seed of every random element: camera noise and drop-outs, the random layout (read at each reset) [0 <= value]
     seed: 0

@@ -34,6 +34,10 @@ pub ``sim/peg_in_hole/status`` std_msgs/String, in a peg-in-hole scenario (``peg
                         reset, ``obstacle_contacts`` and ``arm_obstacle_contacts``
                         (:class:`sim_bridge.peg_in_hole.PegStatus`). The task has no frame: no
                         hole pose is published (the skill runs in the base frame).
+pub ``sim/plate_pushing/status`` std_msgs/String, in a plate-pushing scenario (``plate*``): JSON
+                        ``stamp``, ``plate`` (x, y), ``distance`` (m from the centre), ``dragged``;
+pub ``plate/pose``      geometry_msgs/PoseStamped in ``panda_link0``: the plate's true pose (its x, y
+                        are the task's context), both at ``ground_truth_rate``.
 srv ``gripper/command`` std_srvs/SetBool: true = grasp (close with the force limit), false =
                         open. Answers at once; the fingers move over the following periods.
 srv ``~/reset``         std_srvs/Trigger: back to the ``scenario``, ``seed`` and ``camera_*``
@@ -144,7 +148,8 @@ PARAMETERS: dict[str, Spec] = {
     "mode": Spec("realtime", "lockstep (one control period per command) or realtime (wall-clock pacing)",
                  choices=_MODES, read_only=True),
     "scenario": Spec("demo1", "scenario preset of any task: drill demo1.., test1.., handover, random; peg-in-hole "
-                              "peg1.., pegtest1.. (read at each reset)", choices=ALL_SCENARIO_NAMES),
+                              "peg1.., pegtest1..; plate pushing plate1.. (read at each reset)",
+                     choices=ALL_SCENARIO_NAMES),
     "seed": Spec(0, "seed of every random element: camera noise and drop-outs, the random layout (read at each "
                     "reset)", low=0),
     "control_period": Spec(0.001, "s of physics per step, i.e. per command in lockstep and per joint state",
@@ -240,6 +245,8 @@ class SimBridgeNode(Node):
         self._status_pub = self.create_publisher(String, "sim/drill/status", _RELIABLE)
         self._task_pubs = {task: self.create_publisher(String, f"sim/{task}/status", _RELIABLE)
                            for task in TASKS if task != PandaScene.task}
+        self._object_pubs = {name: self.create_publisher(PoseStamped, f"{name}/pose", _RELIABLE)
+                             for _, scene in TASKS.values() for name in scene.task_objects}
         self._truth_period = self._period_of(self._settings["ground_truth_rate"])
         self._next_truth = 0.0
         self._divergences = 0  # of the scene's, reported so far
@@ -453,6 +460,8 @@ class SimBridgeNode(Node):
         task = self.scene.task_status()
         if task is not None:
             self._task_pubs[self.scene.task].publish(String(data=json.dumps({"stamp": self.scene.time, **task})))
+        for name, pose in self.scene.task_poses().items():
+            self._object_pubs[name].publish(_pose_message(self.scene.time, pose))
 
     def _publish(self, state: SimState) -> None:
         stamp = _stamp(state.time)

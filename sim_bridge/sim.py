@@ -136,9 +136,12 @@ class PandaScene:
         Every divergence since the last :meth:`reset`, oldest first.
     task : str
         The task of the scene (class attribute; task scenes subclass this one, :mod:`sim_bridge.tasks`).
+    task_objects : tuple of str
+        Objects of a task scene whose true poses :meth:`task_poses` gives (class attribute).
     """
 
     task = "drill"
+    task_objects: tuple[str, ...] = ()
 
     def __init__(self, scenario: str | Scenario = "demo1", seed: int = 0, control_period: float = 0.001,
                  substeps: int = 1, grasp_force: float = 30.0, gripper_speed: float = 0.1,
@@ -409,6 +412,10 @@ class PandaScene:
     def task_status(self) -> dict | None:
         """Ground truth of a task scene for scoring, as JSON data (the drill's is :meth:`drill_status`)."""
         return None
+
+    def task_poses(self) -> dict[str, Pose]:
+        """True poses of the :attr:`task_objects` (the sim node publishes each on ``<name>/pose``)."""
+        return {}
 
     def camera_measurements(self) -> list[DrillMeasurement]:
         """The wrist camera's drill estimates delivered since the last call (see :mod:`camera`)."""

@@ -1,0 +1,190 @@
+"""The plate-pushing task (paper section V-D2): keep a plate at the table's centre with local pushes.
+
+The scene is the lab of :mod:`sim_bridge.model` with a plate added by :func:`add_plate` (the drill
+parked at the table's far corner, as in :mod:`sim_bridge.peg_in_hole`). The plate is a ceramic
+dinner plate as a disc: 200 mm across, 15 mm high, 0.45 kg, friction 0.3 on the table. Its
+centre's x, y in ``panda_link0`` is the task context ``s`` (eq. 4-5): the key positions move
+with it.
+
+The skill (:func:`teaching_plan`) pushes the plate from its right (it is displaced towards
+``-y``) to :data:`CENTRE`, the middle of the robot's workspace on the table: above a point
+behind the plate, down behind it, push (the closed fingers' front along the push), retract up.
+Above and behind the plate are stops (``insert_here`` twice), so that the descent and the push
+are straight rest-to-rest segments. Scenarios ``plate1``..``plate8`` are the demonstrations'
+plate positions. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate elsewhere by a
+force on it, as a hand pulling it away.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from kp_promp.demonstration import Demonstration
+from kp_promp.robot import READY_CONFIGURATION
+from kp_promp.transforms import Pose
+from sim_bridge.model import build_model, world_geom
+from sim_bridge.scenarios import TABLE_TOP, Scenario
+from sim_bridge.sim import PandaScene, SimState
+from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
+
+__all__ = ["CENTRE", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
+           "PlatePushingScene", "PlateScenario", "add_plate", "make_plate_scenario", "teach", "teaching_plan"]
+
+PLATE_RADIUS = 0.100
+PLATE_HEIGHT = 0.015
+PLATE_MASS = 0.45
+_PLATE_FRICTION = (0.3, 0.005, 0.0001)
+#: Where the skill pushes the plate's centre to (x, y in panda_link0, m).
+CENTRE = (0.55, 0.0)
+#: TCP height (m) while pushing: the fingertips, 9 mm below the TCP, at the plate's mid-height.
+_PUSH_HEIGHT = TABLE_TOP + 0.016
+_ABOVE = 0.10
+#: Closed fingers' front: half their depth along the push (m).
+_FINGER_FRONT = 0.012
+_PARKED_DRILL = Pose.from_xyz_yaw(0.85, 0.72, TABLE_TOP, np.pi)
+PLATE_STYLE = TeachingStyle(speed=0.10, placement_noise=0.002, orientation_noise=0.01, settle_tolerance=0.0015,
+                            rotational_stiffness=60.0, rotational_damping=3.0, max_torque=6.0)
+
+
+def _top_down(yaw: float) -> NDArray:
+    """The TCP orientation pointing down with the hand's x at ``yaw`` (quaternion x, y, z, w)."""
+    return np.array([np.cos(yaw / 2), np.sin(yaw / 2), 0.0, 0.0])
+
+
+def add_plate(spec: mujoco.MjSpec) -> None:
+    """Add the plate (a free disc) to the lab's spec."""
+    body = spec.worldbody.add_body(name="plate", pos=[*CENTRE, TABLE_TOP + PLATE_HEIGHT / 2])
+    body.add_freejoint(name="plate_free")
+    world_geom(body, name="plate", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[PLATE_RADIUS, PLATE_HEIGHT / 2, 0],
+               mass=PLATE_MASS, rgba=[0.93, 0.93, 0.88, 1.0], friction=_PLATE_FRICTION)
+
+
+def push_direction(plate: NDArray) -> NDArray:
+    """Unit vector (2,) from the plate's centre ``plate`` (2,) to :data:`CENTRE`."""
+    offset = np.asarray(CENTRE) - plate
+    return offset / max(float(np.linalg.norm(offset)), 1e-9)
+
+
+def teaching_plan(plate: NDArray) -> list[Waypoint]:
+    """Waypoints after the start pose for a plate at ``plate`` (2,): above behind it, behind it
+    (both stops), pushed to the centre, retracted up."""
+    plate = np.asarray(plate, dtype=float)
+    direction = push_direction(plate)
+    orientation = _top_down(float(np.arctan2(direction[1], direction[0])))  # the fingers' front along the push
+    behind = np.array([*(plate - direction * (PLATE_RADIUS + _FINGER_FRONT + 0.03)), _PUSH_HEIGHT])
+    pushed = np.array([*(np.asarray(CENTRE) - direction * (PLATE_RADIUS + _FINGER_FRONT)), _PUSH_HEIGHT])
+    return [Waypoint("above_behind", Pose(behind + [0, 0, _ABOVE], orientation), stop=True),
+            Waypoint("behind", Pose(behind, orientation), stop=True),
+            Waypoint("pushed", Pose(pushed, orientation)),
+            Waypoint("retract", Pose(pushed + [0, 0, _ABOVE], orientation))]
+
+
+@dataclass(frozen=True, eq=False)
+class PlateScenario(Scenario):
+    """A :class:`Scenario` with the plate's start ``plate`` (x, y)."""
+
+    plate: tuple[float, float] = CENTRE
+
+
+_DEMO_PLATES = ((0.50, -0.12), (0.55, -0.13), (0.60, -0.12), (0.50, -0.20), (0.55, -0.21), (0.60, -0.20),
+                (0.52, -0.16), (0.58, -0.17))
+_PRESETS = {f"plate{k + 1}": PlateScenario(f"plate{k + 1}", _PARKED_DRILL, READY_CONFIGURATION.copy(), "T1", None,
+                                           f"plate pushing, demonstration plate position {k + 1}", plate=xy)
+            for k, xy in enumerate(_DEMO_PLATES)}
+PLATE_SCENARIO_NAMES: tuple[str, ...] = tuple(_PRESETS)
+
+
+def make_plate_scenario(name: str | Scenario, seed: int = 0) -> PlateScenario:
+    """The plate-pushing preset ``name`` (one of :data:`PLATE_SCENARIO_NAMES`); a PlateScenario as it is."""
+    if isinstance(name, PlateScenario):
+        return name
+    if name not in _PRESETS:
+        raise ValueError(f"scenario: unknown plate-pushing scenario {name!r}; expected one of "
+                         f"{', '.join(PLATE_SCENARIO_NAMES)}")
+    return _PRESETS[name]
+
+
+class PlatePushingScene(PandaScene):
+    """The :class:`~sim_bridge.sim.PandaScene` of the plate-pushing task (see the module docstring)."""
+
+    task = "plate_pushing"
+    task_objects = ("plate",)
+
+    def __init__(self, scenario: str | Scenario = "plate1", *args, **kwargs):
+        super().__init__(make_plate_scenario(scenario), *args, **kwargs)
+
+    def _build_model(self, timestep: float) -> mujoco.MjModel:
+        return build_model(timestep, add_plate)
+
+    def _index_model(self) -> None:
+        super()._index_model()
+        joint = self.model.joint("plate_free")
+        self._plate_qpos, self._plate_dof = joint.qposadr[0], joint.dofadr[0]
+        self._plate_body = self.model.body("plate").id
+
+    def reset(self, scenario: str | Scenario | None = None, seed: int | None = None) -> SimState:
+        return super().reset(None if scenario is None else make_plate_scenario(scenario), seed)
+
+    def _start(self, time: float) -> None:
+        super()._start(time)
+        self._drag: tuple[NDArray, float] | None = None
+        self.set_plate(self.scenario.plate)
+        self.gripper(True)  # the skill pushes with the closed fingers
+
+    def set_plate(self, xy) -> None:
+        """Put the plate at rest with its centre at ``xy`` (2,)."""
+        address = self._plate_qpos
+        self.data.qpos[address:address + 7] = [*xy, TABLE_TOP + PLATE_HEIGHT / 2, 1.0, 0.0, 0.0, 0.0]
+        self.data.qvel[self._plate_dof:self._plate_dof + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def plate_position(self) -> NDArray:
+        """The plate centre's x, y (2,): the task context."""
+        return self.data.xpos[self._plate_body][:2].copy()
+
+    def plate_pose(self) -> Pose:
+        return Pose(self.data.xpos[self._plate_body].copy(),
+                    np.roll(self.data.xquat[self._plate_body], -1))
+
+    def drag(self, target, until: float, stiffness: float = 60.0, max_force: float = 8.0) -> None:
+        """Drag the plate towards ``target`` (2,) until sim time ``until``: a force at its centre of
+        ``stiffness`` N/m times the distance minus damping, at most ``max_force`` N."""
+        self._drag = (np.asarray(target, dtype=float), float(until), stiffness, max_force)
+
+    def step(self, torque=None) -> SimState:
+        force = np.zeros(6)
+        if self._drag is not None:
+            target, until, stiffness, limit = self._drag
+            if self.time >= until:
+                self._drag = None
+            else:
+                velocity = self.data.qvel[self._plate_dof:self._plate_dof + 2]
+                pull = stiffness * (target - self.plate_position()) - 2.0 * np.sqrt(stiffness * PLATE_MASS) * velocity
+                size = float(np.linalg.norm(pull))
+                force[:2] = pull if size <= limit else pull * (limit / size)
+        self.data.xfrc_applied[self._plate_body] = force
+        return super().step(torque)
+
+    def task_status(self) -> dict:
+        plate = self.plate_position()
+        return {"plate": plate.tolist(), "distance": float(np.linalg.norm(plate - CENTRE)),
+                "dragged": self._drag is not None}
+
+    def task_poses(self) -> dict[str, Pose]:
+        return {"plate": self.plate_pose()}
+
+
+def teach(scenario: str | Scenario, seed: int, style: TeachingStyle = PLATE_STYLE) -> tuple[Demonstration, float]:
+    """One demonstration for the scenario's plate, and the plate's distance from the centre at its end.
+
+    The demonstration's ``context`` is the plate's x, y when teaching started (no frame).
+    """
+    scene = PlatePushingScene(scenario, seed=seed)
+    start = scene.plate_position()
+    result = teach_in_scene(scene, HandTeacher(teaching_plan(start), style, seed=seed))
+    demonstration = replace(result.demonstration(), frames={}, context=start)
+    return demonstration, float(np.linalg.norm(scene.plate_position() - CENTRE))
