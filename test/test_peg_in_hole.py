@@ -152,7 +152,8 @@ def test_shoved_reproductions_from_unseen_starts_insert_without_touching_the_obs
 
 def test_the_failure_under_a_shove_while_inserting_is_friction_on_the_block(model):
     """The table's failure (pegtest10): a shove as the insertion begins leaves the dry peg on the block's top,
-    off the chamfer, pressed down by the descending reference; the same shoves with an oiled peg insert."""
+    off the chamfer, pressed down by the descending reference; with these shoves an oiled peg slides in
+    (with seed 100's it does not: README)."""
     dry = run_trial(model, "pegtest10", seed=9)
     assert not dry.inserted and abs(dry.depth) < 0.001
     assert HOLE_RADIUS + CHAMFER < dry.lateral_error < 0.02
