@@ -18,7 +18,7 @@ import argparse
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -64,6 +64,18 @@ class Recovery:
         return not self.reason and self.final_distance <= SUCCESS_RADIUS
 
 
+class _ObservedScene(PlatePushingScene):
+    """The scene calling ``observe`` (if set) after each step."""
+
+    observe: Callable[[PlatePushingScene], None] | None = None
+
+    def step(self, torque=None):
+        state = super().step(torque)
+        if self.observe is not None:
+            self.observe(self)
+        return state
+
+
 def _run_skill(scene: PlatePushingScene, controller: SkillController, model: KPModel) -> tuple[float, str]:
     """Run the skill from the current state with the plate's position as context; (duration, reason)."""
     state = scene.state()
@@ -90,10 +102,15 @@ def _hold(scene: PlatePushingScene, controller: SkillController, seconds: float)
         state = scene.step(result.torque)
 
 
-def run_session(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES) -> list[Recovery]:
-    """One session: the skill pushes the plate back after each of ``disturbances`` drags."""
+def run_session(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
+                observe: Callable[[PlatePushingScene], None] | None = None) -> list[Recovery]:
+    """One session: the skill pushes the plate back after each of ``disturbances`` drags.
+
+    ``observe`` is called with the scene after every step (e.g. to render it).
+    """
     rng = np.random.default_rng(seed)
-    scene = PlatePushingScene("plate2", seed=seed)
+    scene = _ObservedScene("plate2", seed=seed)
+    scene.observe = observe
     scene.set_plate(CENTRE)
     controller = SkillController(model, ControllerGains(), robot=panda_model(), dt=scene.control_period)
     recoveries = []

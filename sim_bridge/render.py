@@ -11,6 +11,7 @@ Command line (writes the pictures of the README)::
     python -m sim_bridge.render scene  --out docs/scene.png
     python -m sim_bridge.render pusher --out docs/pusher.gif
     python -m sim_bridge.render peg    --out docs/peg_in_hole.gif
+    python -m sim_bridge.render plate  --out docs/plate_pushing.gif
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ class View:
 
 VIEWS: dict[str, View] = {"overview": View((0.35, 0.0, 0.15), 2.0, 150.0, -28.0),
                           "workspace": View((0.42, -0.12, 0.25), 1.75, 135.0, -22.0),
-                          "peg_in_hole": View((0.42, -0.14, 0.26), 1.45, 122.0, -20.0)}
+                          "peg_in_hole": View((0.42, -0.14, 0.26), 1.45, 122.0, -20.0),
+                          "plate_pushing": View((0.45, -0.05, 0.2), 1.5, 120.0, -30.0)}
 
 
 @lru_cache(maxsize=1)
@@ -219,16 +221,33 @@ def render_peg(path: Path, width: int = 480, height: int = 320, fps: float = 10.
     return save_gif(recorder.frames, path, fps)
 
 
+def render_plate(path: Path, width: int = 400, height: int = 270, fps: float = 5.0) -> Path:
+    """A plate-pushing session of the README (seed 1, two drags), rendered as it runs."""
+    from sim_bridge.plate_trials import learn_plate_model, run_session  # the learned skill: only for this picture
+    recorder = None
+    with contextlib.ExitStack() as stack:
+        def capture(scene: PandaScene) -> None:
+            nonlocal recorder
+            if recorder is None:
+                recorder = FrameRecorder(stack.enter_context(SceneRenderer(scene, width, height, "plate_pushing")),
+                                         fps)
+            recorder.capture()
+
+        run_session(learn_plate_model(), seed=1, disturbances=2, observe=capture)
+    return save_gif(recorder.frames, path, fps)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge.render", description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("scene", "pusher", "peg"))
+    parser.add_argument("what", choices=("scene", "pusher", "peg", "plate"))
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     available, reason = rendering_available()
     if not available:
         print(f"sim_bridge.render: {reason}", file=sys.stderr)
         return 3
-    path = {"scene": render_scene, "pusher": render_pusher, "peg": render_peg}[args.what](args.out)
+    path = {"scene": render_scene, "pusher": render_pusher, "peg": render_peg, "plate": render_plate}[args.what](
+        args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} kB)")
     return 0
 
