@@ -134,7 +134,14 @@ class PandaScene:
     ----------
     divergences : list of Divergence
         Every divergence since the last :meth:`reset`, oldest first.
+    task : str
+        The task of the scene (class attribute; task scenes subclass this one, :mod:`sim_bridge.tasks`).
+    task_objects : tuple of str
+        Objects of a task scene whose true poses :meth:`task_poses` gives (class attribute).
     """
+
+    task = "drill"
+    task_objects: tuple[str, ...] = ()
 
     def __init__(self, scenario: str | Scenario = "demo1", seed: int = 0, control_period: float = 0.001,
                  substeps: int = 1, grasp_force: float = 30.0, gripper_speed: float = 0.1,
@@ -154,7 +161,7 @@ class PandaScene:
         timestep = self.control_period / self.substeps
         if not 1e-5 <= timestep <= 0.01:  # the range build_model accepts, said with the caller's names
             raise ValueError(f"control_period / substeps: {timestep:g} s per physics step, expected 1e-05..0.01 s")
-        self.model = build_model(timestep)
+        self.model = self._build_model(timestep)
         self._friction = self.model.dof_frictionloss.copy()
         self.joint_friction = joint_friction
         self.data = mujoco.MjData(self.model)
@@ -181,6 +188,10 @@ class PandaScene:
         self.model.dof_frictionloss[:] = self._friction if self._joint_friction else 0.0
 
     # ------------------------------------------------------------------ setup
+    def _build_model(self, timestep: float) -> mujoco.MjModel:
+        """The scene's MuJoCo model (a task scene adds its bodies here, see :mod:`sim_bridge.tasks`)."""
+        return build_model(timestep)
+
     def _index_model(self) -> None:
         model = self.model
         joints = [model.joint(name) for name in JOINT_NAMES]
@@ -397,6 +408,14 @@ class PandaScene:
     def drill_pose(self) -> Pose:
         """True pose of the drill frame."""
         return Pose(self.data.xpos[self._drill_body].copy(), ros_quat(self.data.xquat[self._drill_body]))
+
+    def task_status(self) -> dict | None:
+        """Ground truth of a task scene for scoring, as JSON data (the drill's is :meth:`drill_status`)."""
+        return None
+
+    def task_poses(self) -> dict[str, Pose]:
+        """True poses of the :attr:`task_objects` (the sim node publishes each on ``<name>/pose``)."""
+        return {}
 
     def camera_measurements(self) -> list[DrillMeasurement]:
         """The wrist camera's drill estimates delivered since the last call (see :mod:`camera`)."""
