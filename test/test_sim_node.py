@@ -155,12 +155,17 @@ def test_watchdog_brakes_when_commands_stop(ros, launch):
     states = JointStates(ros)
     pub = publisher(ros, Float64MultiArray, "/effort_controller/commands")
     states.wait()
-    for _ in range(40):
-        pub.publish(command([4.0, 0, 0, 0, 0, 0, 0]))
+    accelerated = False
+    for _ in range(1000):  # every 10 ms until joint 1 is fast (about 40 idle; a loaded host may trip the watchdog
+        pub.publish(command([4.0, 0, 0, 0, 0, 0, 0]))  # between two, and the next command releases it again)
         ros.spin_for(0.01)
-    assert states.velocity[0] > 0.2, "the command should have accelerated joint 1"
+        accelerated = states.velocity[0] > 0.2
+        if accelerated:
+            break
+    assert accelerated, "the command should have accelerated joint 1"
     # the sim holds the last command: without the watchdog joint 1 would keep accelerating
-    assert ros.spin_until(lambda: "communication watchdog" in sim.output(), 3.0)
+    trips = sim.output().count("communication watchdog")
+    assert ros.spin_until(lambda: sim.output().count("communication watchdog") > trips, 3.0)
     ros.spin_for(0.3)
     assert np.abs(states.velocity[:7]).max() < 0.01
     braked_at = states.position
