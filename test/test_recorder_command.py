@@ -199,7 +199,8 @@ def test_teacher_waits_until_the_recorder_has_joint_states(ros, launch, tmp_path
     relay["open"] = True
     assert ros.spin_until(lambda: any(e["ok"] for e in events.of("start_demo")), 20), teacher.output()
     accepted = len(events.of("start_demo"))
-    assert ros.spin_until(lambda: events.of("finish_demo"), 120), teacher.output()
+    # 300 s: a hang guard (the whole test takes about 30 s at load 2; the teaching ran past 120 s at load 8-11)
+    assert ros.spin_until(lambda: events.of("finish_demo"), 300), teacher.output()
     assert events.of("finish_demo")[-1]["ok"], events.items[-1]
     assert wrenches and min(wrenches) >= accepted  # every wrench came after the start was accepted
     assert [e["event"] for e in events.items[accepted - 1:]] == ["start_demo"] + ["insert_here"] * 5 + ["finish_demo"]
