@@ -2,8 +2,8 @@
 
 A demonstration is a list of key poses (end-effector position, orientation and the
 gripper state to be in when the pose is reached), the poses of the task frames (e.g.
-the drill) at the time, an optional task context ``s`` and an optional start joint
-configuration. Files are validated against ``msg_schemas/demonstration.schema.json``
+the drill) at the time, an optional task context ``s`` with the names of its components
+(:mod:`kp_promp.context`, e.g. ``plate.x``) and an optional start joint configuration. Files are validated against ``msg_schemas/demonstration.schema.json``
 and then checked for what a schema cannot say (finite numbers, unit quaternions, every
 position within :data:`~kp_promp.validation.MAX_POSITION_DISTANCE` of the base, the start
 configuration within the Panda's joint range); every error names the file and the field.
@@ -19,6 +19,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from kp_promp.context import parse_context_names
 from kp_promp.documents import atomic_write_json, read_json, validate_document
 from kp_promp.robot import BASE_FRAME
 from kp_promp.transforms import Pose
@@ -54,6 +55,12 @@ class Demonstration:
     context: NDArray = field(default_factory=lambda: np.zeros(0))
     start_joint_positions: NDArray | None = None
     source: str = "<memory>"
+    context_names: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.context_names and len(self.context_names) != np.size(self.context):
+            raise ValueError(f"context_names: {len(self.context_names)} names for {np.size(self.context)} "
+                             "context values")
 
     @property
     def key_positions(self) -> NDArray:
@@ -77,6 +84,8 @@ class Demonstration:
             "frames": {name: pose.to_dict() for name, pose in self.frames.items()},
             "context": np.asarray(self.context, dtype=float).tolist(),
         }
+        if self.context_names:
+            document["context_names"] = list(self.context_names)
         if self.start_joint_positions is not None:
             document["start_joint_positions"] = np.asarray(self.start_joint_positions, dtype=float).tolist()
         return document
@@ -93,9 +102,11 @@ class Demonstration:
             start = document.get("start_joint_positions")
             if start is not None:
                 start = plausible_joint_positions(start, "start_joint_positions")
+            names = tuple(document.get("context_names", ()))
+            parse_context_names(names)
+            return cls(keys, frames, np.asarray(document.get("context", []), dtype=float), start, source, names)
         except ValueError as error:
             raise ValueError(f"{source}: {error}") from None
-        return cls(keys, frames, np.asarray(document.get("context", []), dtype=float), start, source)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demonstration:
@@ -119,7 +130,7 @@ def check_consistent(demonstrations: Sequence[Demonstration]) -> None:
     """Refuse a set that cannot be learned together, naming the offending file.
 
     Every demonstration must have the same number of key positions, the same context
-    length and the same gripper sequence.
+    length and names (:mod:`kp_promp.context`) and the same gripper sequence.
     """
     if not demonstrations:
         raise ValueError("demonstrations: the list is empty (need at least one demonstration)")
@@ -131,6 +142,9 @@ def check_consistent(demonstrations: Sequence[Demonstration]) -> None:
         if demo.context.shape != first.context.shape:
             raise ValueError(f"{demo.source}: context has {demo.context.size} values, {first.source} has "
                              f"{first.context.size}")
+        if demo.context_names != first.context_names:
+            raise ValueError(f"{demo.source}: context components {list(demo.context_names)} differ from "
+                             f"{first.source} {list(first.context_names)}")
         if demo.gripper != first.gripper:
             raise ValueError(f"{demo.source}: gripper sequence {list(demo.gripper)} differs from "
                              f"{first.source} {list(first.gripper)}")

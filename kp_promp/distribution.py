@@ -154,12 +154,16 @@ class Mixture:
     weights: NDArray
     components: tuple[Gaussian, ...]
 
+    def responsibilities(self, given: ArrayLike, value: ArrayLike) -> NDArray:
+        """``p(c | x[given] = value)`` (C,), proportional to ``pi_c N(value; mu_c[given], Sigma_c[given])``."""
+        given = np.asarray(given, dtype=int)
+        with np.errstate(divide="ignore"):  # a component of weight 0 stays at 0
+            log_w = np.log(self.weights) + np.array([c.marginal(given).log_pdf(value) for c in self.components])
+        return np.exp(log_w - np.logaddexp.reduce(log_w))
+
     def condition(self, given: ArrayLike, value: ArrayLike) -> Mixture:
         """GMR: condition every component, reweight by the likelihood of ``value``."""
-        given = np.asarray(given, dtype=int)
-        log_w = np.log(self.weights) + np.array([c.marginal(given).log_pdf(value) for c in self.components])
-        return Mixture(np.exp(log_w - np.logaddexp.reduce(log_w)),
-                       tuple(c.condition(given, value) for c in self.components))
+        return Mixture(self.responsibilities(given, value), tuple(c.condition(given, value) for c in self.components))
 
 
 def responsibilities_of(features: NDArray, n_components: int, prior_std: NDArray, strength: float,

@@ -17,7 +17,10 @@ timing is. What KP's model and the FT baseline share:
   and knot an orientation Gaussian (section IV-B);
 * the learned skill and its run time (:class:`FramedMixture`): condition each frame's
   Gaussian on the context (eq. 5), map it into the base frame and fuse the frames by a
-  product of Gaussians (eq. 6), and the same for the orientations at the knots.
+  product of Gaussians (eq. 6), and the same for the orientations at the knots;
+* which mixture component runs (section III-B, :meth:`FramedMixture.component_weights` and
+  :class:`ComponentActivation`): the one whose demonstrations explain the robot's start
+  position and the task context, kept with hysteresis during a motion.
 """
 
 from __future__ import annotations
@@ -37,11 +40,13 @@ from kp_promp.timing import Timing
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 
-__all__ = ["BASE", "FrameComponent", "FramedMixture", "choose_frames", "clustering_features",
+__all__ = ["BASE", "SWITCH_RATIO", "ComponentActivation", "FrameComponent", "FramedMixture", "choose_frames", "clustering_features",
            "fit_frame_components", "frame_affine", "information_to_base", "to_frame"]
 
 #: Name of the robot's base frame, in which every pose is given.
 BASE = "base"
+#: How many times more responsible than the active component another must be to take over.
+SWITCH_RATIO = 20.0
 
 
 def _offset(pose: Pose, n_blocks: int, n_translated: int) -> NDArray:
@@ -201,6 +206,9 @@ class FramedMixture:
     components : dict
         ``components[frame][c]`` is a :class:`FrameComponent`.
     context_dim : int
+    context_names : tuple of str
+        The context's components (:mod:`kp_promp.context`, e.g. ``"plate.x"``): ``context_dim``
+        of them, or none when the demonstrations did not name them.
     regularization : Regularization
         The covariance prior it was learned with.
     sources : tuple of str
@@ -214,8 +222,13 @@ class FramedMixture:
     components: Mapping[str, tuple[FrameComponent, ...]]
     _: KW_ONLY
     context_dim: int = 0
+    context_names: tuple[str, ...] = ()
     regularization: Regularization = field(default_factory=Regularization)
     sources: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.context_names and len(self.context_names) != self.context_dim:
+            raise ValueError(f"context_names: {len(self.context_names)} names for a context of {self.context_dim}")
 
     @property
     def n_key_positions(self) -> int:
@@ -230,6 +243,11 @@ class FramedMixture:
     @property
     def n_components(self) -> int:
         return self.mixture_weights.size
+
+    @property
+    def start_index(self) -> NDArray | None:
+        """Indices (3,) of the robot's start position in the weights; None when they hold none."""
+        return None
 
     @property
     def _context_index(self) -> NDArray:
@@ -253,13 +271,36 @@ class FramedMixture:
             raise ValueError(f"context: the model needs a context of {self.context_dim} values")
         return finite_array(context, "context", shape=(self.context_dim,))
 
-    def component_weights(self, context: ArrayLike | None = None) -> NDArray:
-        """Mixture weights given the context (GMR responsibilities), (C,)."""
+    def component_weights(self, context: ArrayLike | None = None, start: ArrayLike | None = None) -> NDArray:
+        """Responsibilities of the components (C,) for the context and the robot's state (section III-B).
+
+        A component's controller is active when the robot state and the task context are
+        explained by its demonstrations:
+
+            r_c  proportional to  pi_c N((x_0, s); mu_c[y_1, s], Sigma_c[y_1, s])
+
+        with the marginal of the base frame's Gaussian over the start position ``y_1`` (the
+        first key position, where every demonstration began) and the context ``s``.
+
+        Parameters
+        ----------
+        context : array_like (m,), optional
+            Required when the model has a context.
+        start : array_like (3,), optional
+            The end effector's position in the base frame where the motion starts; ignored
+            when the weights hold no start position (:attr:`start_index` None). Without it
+            and without a context the responsibilities are the prior weights ``pi_c``.
+        """
         s = self._check_context(context)
-        if self.context_dim == 0:
+        given, value = [self._context_index], [s]
+        if start is not None and self.start_index is not None:
+            given.insert(0, self.start_index)
+            value.insert(0, finite_array(start, "start position", shape=(3,)))
+        given = np.concatenate(given)
+        if given.size == 0:
             return self.mixture_weights
-        mixture = Mixture(self.mixture_weights, tuple(c.weights for c in self.components[self.frames[0]]))
-        return mixture.condition(self._context_index, s).weights
+        mixture = Mixture(self.mixture_weights, tuple(c.weights for c in self.components[BASE]))
+        return mixture.responsibilities(given, np.concatenate(value))
 
     def _component(self, context: ArrayLike | None, component: int | None) -> int:
         if component is None:
@@ -329,3 +370,46 @@ class FramedMixture:
         fused = fuse(np.stack([o.mean for o in in_base], axis=1), np.stack([o.covariance for o in in_base], axis=1),
                      initial=np.array([o.mean for o in initial]) if initial else None)
         return tuple(OrientationGaussian(m, s) for m, s in zip(*fused))
+
+
+@dataclass
+class ComponentActivation:
+    """Which mixture component is active during one motion (section III-B), with hysteresis.
+
+    The first :meth:`update` of a motion activates the most responsible component. Later
+    ones (the context moved) switch only to a component more than ``switch_ratio`` times as
+    responsible as the active one, and never back to a component left in this motion: the
+    activation never flips back and forth within one motion, whatever the context does.
+    A new motion starts with a new activation.
+
+    Attributes
+    ----------
+    switch_ratio : float
+        At least 1.
+    active : int or None
+        The active component (None before the first update).
+    left : set of int
+        The components that were active earlier in this motion.
+    """
+
+    switch_ratio: float = SWITCH_RATIO
+    active: int | None = None
+    left: set[int] = field(default_factory=set)
+
+    def __post_init__(self):
+        if not np.isfinite(self.switch_ratio) or self.switch_ratio < 1.0:
+            raise ValueError(f"switch_ratio: must be a finite number >= 1, got {self.switch_ratio!r}")
+
+    def update(self, responsibilities: ArrayLike) -> int:
+        """The component to run for the responsibilities (C,) of :meth:`FramedMixture.component_weights`."""
+        r = finite_array(responsibilities, "responsibilities", ndim=1)
+        if self.active is None:
+            self.active = int(np.argmax(r))
+            return self.active
+        candidates = np.array([c not in self.left and c != self.active for c in range(r.size)])
+        if candidates.any():
+            best = int(np.flatnonzero(candidates)[np.argmax(r[candidates])])
+            if r[best] > self.switch_ratio * r[self.active]:
+                self.left.add(self.active)
+                self.active = best
+        return self.active

@@ -6,15 +6,18 @@ demonstrations:
 1. the common time-optimal timing of all demonstrations (eq. 3, :mod:`kp_promp.timing`)
    and with it the basis ``Phi(t)`` (eq. 2);
 2. per demonstration and frame the weights ``w_M`` (key positions expressed in frame M,
-   zero boundary velocities) joined with the context ``s``;
+   zero boundary velocities) joined with the context ``s`` (whose components the
+   demonstrations name, e.g. ``plate.x``: the model keeps the names, ``context_names``);
 3. a Gaussian mixture over ``(w_M, s)`` per frame (eq. 4) with responsibilities shared by
    all frames, so that component c means the same mode of the task in every frame;
 4. per frame, component and key position the key orientation (section IV-B).
 
 Steps 2-4 are :func:`kp_promp.frames.fit_frame_components`, shared with the FT baseline.
 
-At run time (:meth:`KPModel.weight_distribution`) each frame's distribution is
-conditioned on the context (eq. 5), mapped into the base frame with the frames' current
+At run time the component is the one whose demonstrations explain the robot's start
+position and the context (section III-B, :meth:`KPModel.component_weights`); with
+:meth:`KPModel.weight_distribution` each frame's distribution is conditioned on the
+context (eq. 5), mapped into the base frame with the frames' current
 poses and fused by a product of Gaussians (eq. 6). The model is a self-contained JSON
 document (``msg_schemas/model.schema.json``): the basis is rebuilt from the durations.
 """
@@ -32,6 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kp_promp.basis import OptimalBasis
+from kp_promp.context import parse_context_names
 from kp_promp.demonstration import Demonstration, check_consistent
 from kp_promp.distribution import Gaussian, Regularization
 from kp_promp.documents import atomic_write_json, parse_json, read_json, validate_document
@@ -75,6 +79,11 @@ class KPModel(FramedMixture):
         """N + 2 blocks: the N key positions (translated by a frame change), two velocities."""
         return self.n_key_positions + 2, self.n_key_positions
 
+    @property
+    def start_index(self) -> NDArray:
+        """The first key position ``y_1``: where each demonstration started (section III-B)."""
+        return np.arange(N_DOF)
+
     # -- run time (the fusion over frames is FramedMixture's) -------------------------------
 
     def trajectory_distribution(self, t: ArrayLike, poses: Mapping[str, Pose], context: ArrayLike | None = None,
@@ -103,6 +112,7 @@ class KPModel(FramedMixture):
         return {
             "format": MODEL_FORMAT, "version": MODEL_VERSION, "frame_id": BASE_FRAME,
             "n_key_positions": self.n_key_positions, "n_dof": N_DOF, "context_dim": self.context_dim,
+            "context_names": list(self.context_names),
             "limits": {"v_max": self.v_max.tolist(), "a_max": self.a_max.tolist()},
             "timing": {"durations": self.timing.durations.tolist(), "rest_knots": list(self.timing.rest_knots),
                        "stops": list(self.timing.stops)},
@@ -171,7 +181,8 @@ class KPModel(FramedMixture):
                    {f: tuple(v) for f, v in components.items()},
                    positive_limits(doc["limits"]["v_max"], "limits.v_max", N_DOF),
                    positive_limits(doc["limits"]["a_max"], "limits.a_max", N_DOF),
-                   context_dim=context_dim, regularization=Regularization(**doc["regularization"]),
+                   context_dim=context_dim, context_names=_context_names(doc.get("context_names", []), context_dim),
+                   regularization=Regularization(**doc["regularization"]),
                    sources=tuple(doc.get("demonstrations", ())))
 
     def to_json(self) -> str:
@@ -187,6 +198,13 @@ class KPModel(FramedMixture):
     @classmethod
     def load(cls, path: str | os.PathLike) -> KPModel:
         return cls.from_document(read_json(path), str(path))
+
+
+def _context_names(names: list[str], context_dim: int) -> tuple[str, ...]:
+    if names and len(names) != context_dim:
+        raise ValueError(f"context_names: {len(names)} names for context_dim {context_dim}")
+    parse_context_names(names)
+    return tuple(names)
 
 
 def _positive_definite(value: object, name: str, dim: int) -> NDArray:
@@ -241,5 +259,6 @@ def learn(demonstrations: Sequence[Demonstration], v_max: ArrayLike, a_max: Arra
                                                              context, seed)
     return KPModel(timing, chosen, gripper, mixture_weights, model_components,
                    positive_limits(v_max, "v_max", N_DOF), positive_limits(a_max, "a_max", N_DOF),
-                   context_dim=context.shape[1], regularization=regularization,
+                   context_dim=context.shape[1], context_names=demonstrations[0].context_names,
+                   regularization=regularization,
                    sources=tuple(d.source for d in demonstrations))

@@ -24,6 +24,15 @@ The skill starts from where the robot is: at ``start`` the weight distribution i
 conditioned on the measured start position and velocity (the first key position and
 the start velocity of ``w``), and that observation is kept when the frames move.
 
+Task context and component (section III-B, eq. 5): ``start`` takes the context ``s`` and
+:meth:`SkillController.set_context` a new one mid-motion; a new context is fused exactly as
+a new object pose (the same :meth:`SkillController.replan`, in the call or on the worker),
+as both are conditioning inputs. The mixture component that runs is chosen at ``start``
+from its responsibilities for the measured start position and the context, and chosen
+again at every new context, from the same start position (the state the demonstrations'
+first key positions explain), with the hysteresis of
+:class:`kp_promp.frames.ComponentActivation`: it never flips back and forth within one run.
+
 Online re-timing (an extension, :mod:`kp_promp.retiming`): when a new fusion moves a
 remaining key position by more than ``RetimingOptions.threshold`` from those the current
 timing was computed for, the rest of the motion is re-timed (eq. 3 from the current
@@ -53,18 +62,19 @@ from dataclasses import dataclass, field, replace
 from typing import Mapping, Protocol, Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from kp_promp import quaternion as quat
 from kp_promp.basis import OptimalBasis
 from kp_promp.controller import TrajectoryTracker
 from kp_promp.distribution import Gaussian
-from kp_promp.frames import FramedMixture
+from kp_promp.frames import ComponentActivation, FramedMixture
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.retiming import Plan, RestTiming, retimed_plan
 from kp_promp.robot import JOINT_FRICTION, PandaLimits, PandaModel, READY_CONFIGURATION
 from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
 from kp_promp.transforms import Pose
+from kp_promp.validation import finite_array
 from kp_promp.worker import LatestRequestWorker
 
 __all__ = ["ControllerGains", "GripperEvent", "PlanUpdate", "RetimingOptions", "SkillBasis", "SkillController",
@@ -111,10 +121,13 @@ class SkillModel(Protocol):
     gripper: tuple[str, ...]
     timing: object
     n_key_positions: int
+    context_dim: int
 
-    def weight_distribution(self, poses: Mapping[str, Pose], context=None) -> Gaussian: ...
+    def component_weights(self, context=None, start=None) -> NDArray: ...
 
-    def key_orientations(self, poses: Mapping[str, Pose], context=None,
+    def weight_distribution(self, poses: Mapping[str, Pose], context=None, component=None) -> Gaussian: ...
+
+    def key_orientations(self, poses: Mapping[str, Pose], context=None, component=None,
                          initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]: ...
 
 
@@ -291,7 +304,10 @@ class SkillController:
                               1.0 / gains.posture_task_std**2)
         self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
         self._start: tuple[NDArray, NDArray] | None = None
-        self._context = None
+        # what the fusion is conditioned on besides the frames: (context, component), replaced whole
+        self._conditioning: tuple[NDArray | None, int | None] = (None, None)
+        self._activation = ComponentActivation()
+        self._poses: dict[str, Pose] = {}
         self._retiming_seconds = 0.0  # wall time of the last re-timing (sets the lead of the next)
         self._reset()
 
@@ -306,14 +322,41 @@ class SkillController:
 
     # -- set-up -------------------------------------------------------------------------------
 
-    def start(self, q: NDArray, dq: NDArray, frame_poses: Mapping[str, Pose], context=None) -> tuple[GripperEvent, ...]:
-        """Begin at phase 0 from the measured state; returns the gripper state to set now."""
+    def start(self, q: NDArray, dq: NDArray, frame_poses: Mapping[str, Pose],
+              context: ArrayLike | None = None) -> tuple[GripperEvent, ...]:
+        """Begin at phase 0 from the measured state; returns the gripper state to set now.
+
+        ``context`` (m,) is the task context ``s`` (required when the model has one); the
+        component is chosen for it and the start position (section III-B).
+        """
+        context = self._checked_context(context)
         position, _, jacobian, _ = self.robot.kinematics(q, dq)
         self._start = (position, jacobian[:3] @ dq)
-        self._context = context
+        self._activation = ComponentActivation()
+        self._conditioning = (context, self._activation.update(self.model.component_weights(context, position)))
         self._reset()
         self.set_frames(frame_poses)
         return (GripperEvent(0, _action(None, self.model.gripper[0])),)
+
+    def _checked_context(self, context: ArrayLike | None) -> NDArray | None:
+        """The context as the model needs it: None without one, else finite (m,)."""
+        if self.model.context_dim == 0:
+            if context is not None and np.size(context) != 0:
+                raise ValueError("context: the model was learned without context")
+            return None
+        if context is None:
+            raise ValueError(f"context: the model needs a context of {self.model.context_dim} values")
+        return finite_array(context, "context", shape=(self.model.context_dim,))
+
+    @property
+    def context(self) -> NDArray | None:
+        """The task context the fusion is conditioned on (None: the model has none)."""
+        return self._conditioning[0]
+
+    @property
+    def component(self) -> int | None:
+        """The active mixture component (None before ``start``)."""
+        return self._conditioning[1]
 
     @property
     def weights(self) -> Gaussian | None:
@@ -355,12 +398,35 @@ class SkillController:
         if self._worker is not None and self._active is not None:
             if isinstance(self.model, FramedMixture):
                 self.model.frame_poses(frame_poses)  # a missing frame is refused here, as without the worker
-            self._worker.submit(dict(frame_poses))
+            self._poses = dict(frame_poses)
+            self._worker.submit(self._poses)
             return True
         self.hand_over(self.replan(frame_poses))
+        self._poses = dict(frame_poses)
         if self._active is None:  # at start: the first fusion is in force at once
             self._active = self._mailbox
         return True
+
+    def set_context(self, context: ArrayLike) -> bool:
+        """Condition the skill on a new task context ``s`` (eq. 5), mid-motion.
+
+        The component is chosen again for it (section III-B, with hysteresis) and the
+        fusion redone for the latest frame poses, as :meth:`set_frames` does for a pose:
+        with a background worker it is submitted, else computed here, and the next cycle
+        runs on it. Refused (ValueError) before ``start`` and for a context that is not
+        ``context_dim`` finite values. While the gripper holds the object the context is
+        kept for later fusions but nothing is fused (returns False), as for the frames.
+
+        Parameters
+        ----------
+        context : array_like (m,)
+        """
+        if self._active is None:
+            raise ValueError("set_context: not started")
+        context = self._checked_context(context)
+        component = self._activation.update(self.model.component_weights(context, self._start[0]))
+        self._conditioning = (context, component)
+        return self.set_frames(self._poses)
 
     def hand_over(self, update: PlanUpdate) -> None:
         """Publish ``update``: the next cycle runs on it (one reference assignment, any thread)."""
@@ -383,15 +449,16 @@ class SkillController:
         reads the phase, a float, and immutable updates only).
         """
         current = self._mailbox
+        context, component = self._conditioning
         # off the control thread the compiled kernels (if warmed up) keep the interpreter lock free
         fast = {"compiled": True} if self._worker is not None and isinstance(self.model, FramedMixture) else {}
-        fused = self.model.weight_distribution(frame_poses, self._context, **fast)
+        fused = self.model.weight_distribution(frame_poses, context, component=component, **fast)
         if self._start is not None:
             phi, phi_d, _ = self.tracker.basis_matrices(0.0)
             noise = self.gains.start_std**2 * np.eye(6)
             fused = self.tracker.condition(fused, phi, phi_d, *self._start, noise=noise)
         checkpoint()
-        orientations = self.model.key_orientations(frame_poses, self._context,
+        orientations = self.model.key_orientations(frame_poses, context, component=component,
                                                    initial=() if current is None else current.orientations, **fast)
         means = np.array([o.mean for o in orientations])
         rotvecs = quat.relative_rotvec(means[:-1], means[1:])  # per segment, for the interpolation

@@ -53,3 +53,55 @@ def demo_set(seed: int, n: int = 8, noise: float = 0.002, orientation_noise: flo
     rng = np.random.default_rng(seed)
     return [pick_and_place(p, rng, noise, orientation_noise, source=f"demo{k}.json")
             for k, p in enumerate(random_drill_poses(rng, n))]
+
+
+# -- a plate-pushing skill whose key positions follow the task context s = (plate x, plate y) ----------------
+
+PLATE_CONTEXT = ("plate.x", "plate.y")
+#: Key positions relative to the plate (behind it, lowered, pushed through, lifted), after a fixed start.
+PUSH_OFFSETS = np.array([[-0.10, 0.0, 0.15], [-0.10, 0.0, 0.05], [0.02, 0.0, 0.05], [0.02, 0.0, 0.15]])
+
+
+def plate_pushing(plate_xy, source: str = "<synthetic>") -> Demonstration:
+    """Start, then four key positions that move rigidly with the plate; context = plate x, y."""
+    plate = np.array([plate_xy[0], plate_xy[1], 0.0])
+    positions = [START, *(plate + PUSH_OFFSETS)]
+    keys = tuple(KeyPose(Pose(np.asarray(p, float), TOP_DOWN.as_quat())) for p in positions)
+    return Demonstration(keys, {}, np.array(plate_xy, float), source=source, context_names=PLATE_CONTEXT)
+
+
+def plate_demo_set(seed: int, n: int = 8) -> list[Demonstration]:
+    rng = np.random.default_rng(seed)
+    return [plate_pushing((rng.uniform(0.40, 0.60), rng.uniform(-0.20, 0.20)), f"plate{k}.json") for k in range(n)]
+
+
+# -- two modes of pick-and-place that differ by start configuration and box -------------------------------------
+
+#: Per mode the start joint configuration (the READY one turned about joint 1) and the box to place in.
+MODE_STARTS = (np.array([-0.35, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]),
+               np.array([0.35, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]))
+MODE_BOXES = (np.array([0.28, 0.45, 0.25]), np.array([0.56, 0.40, 0.25]))
+
+
+def two_mode_demo_set(seed: int, counts=(5, 3), joint_noise: float = 0.03, noise: float = 0.002
+                      ) -> list[Demonstration]:
+    """Pick-and-place demonstrations: mode m starts near ``MODE_STARTS[m]`` and places in ``MODE_BOXES[m]``.
+
+    The start key position is the forward kinematics of the (perturbed) start configuration,
+    which the demonstration stores too; the drill poses are random in both modes.
+    """
+    from kp_promp.robot import PandaModel
+    robot, rng = PandaModel(), np.random.default_rng(seed)
+    demos = []
+    for mode, count in enumerate(counts):
+        for k in range(count):
+            q = MODE_STARTS[mode] + rng.normal(scale=joint_noise, size=7)
+            start = robot.forward_kinematics(q)[0]
+            drill = random_drill_poses(rng, 1)[0]
+            base = pick_and_place(drill, rng, noise, source=f"mode{mode}_{k}.json")
+            box = MODE_BOXES[mode]
+            positions = [start, *[kp.pose.position for kp in base.key_poses[1:3]], box + [0.0, 0.0, 0.15], box]
+            keys = tuple(KeyPose(Pose(np.asarray(p, float), kp.pose.orientation), kp.gripper)
+                         for p, kp in zip(positions, base.key_poses))
+            demos.append(Demonstration(keys, base.frames, start_joint_positions=q, source=base.source))
+    return demos
