@@ -312,3 +312,62 @@ def test_an_empty_grasp_carries_no_payload(model):
     controller.guard.reset(held)
     empty = controller.step(q, dq, gripper_width=0.0).torque
     assert np.abs(held - empty).max() > 0.5, "the 1 kg feedforward is gone when the fingers closed on nothing"
+
+
+def test_a_moved_plate_mid_run_changes_the_reference_within_a_cycle():
+    """set_context (eq. 5): the next cycle runs on key positions moved with the plate; NaN is refused."""
+    from synthetic import plate_demo_set
+    model = learn(plate_demo_set(3), 0.15, 2.0)
+    robot = PandaModel()
+    s1, s2 = np.array([0.45, -0.1]), np.array([0.55, 0.1])
+    moved, still = SkillController(model, robot=robot), SkillController(model, robot=robot)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    for controller in (moved, still):
+        controller.start(q, dq, {}, s1)
+    with pytest.raises(ValueError, match="context"):
+        moved.set_context([np.nan, 0.1])
+    with pytest.raises(ValueError, match="context"):
+        moved.set_context([0.5])
+    for i in range(400):
+        a, b = moved.step(q, dq), still.step(q, dq)
+        ddq = robot.forward_dynamics(q, dq, a.torque)
+        dq, q = dq + ddq * 0.001, q + (dq + ddq * 0.001) * 0.001
+        if i == 299:
+            np.testing.assert_allclose(a.planned_position, b.planned_position, atol=1e-12)
+            assert moved.set_context(s2)
+            np.testing.assert_array_equal(moved.context, s2)
+        if i == 300:  # the first cycle after the new context: its reference moved by Phi(t) (w(s2) - w(s1))
+            expected = model.weight_distribution({}, s2).mean - model.weight_distribution({}, s1).mean
+            rows = model.basis.expand(model.basis.rows(np.array([a.phase])))[0]
+            # (both conditioned on the same start observation, which the context barely changes)
+            np.testing.assert_allclose(a.planned_position - b.planned_position, rows @ expected, atol=2e-4)
+            assert np.linalg.norm(a.planned_position - b.planned_position) > 0.003  # early in segment 1: 5 mm
+    keys = moved.weights.mean[:15].reshape(5, 3) - still.weights.mean[:15].reshape(5, 3)
+    np.testing.assert_allclose(keys[3], [0.10, 0.20, 0.0], atol=2e-3)
+
+
+def test_a_moved_context_on_the_background_worker_reaches_the_cycle():
+    from synthetic import plate_demo_set
+    model = learn(plate_demo_set(3), 0.15, 2.0)
+    controller = SkillController(model, background=True)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    try:
+        controller.start(q, dq, {}, [0.45, -0.1])
+        controller.step(q, dq)
+        before = controller.weights.mean[9:12].copy()
+        assert controller.set_context([0.55, 0.1])
+        assert controller._worker.wait_idle(60.0) and controller._worker.error is None
+        controller.step(q, dq)  # the cycle after the result is published uses it
+        np.testing.assert_allclose(controller.weights.mean[9:12] - before, [0.10, 0.20, 0.0], atol=2e-3)
+    finally:
+        controller.close()
+
+
+def test_the_start_configuration_selects_the_component_of_its_box():
+    """Section III-B in the controller: started from either mode's configuration, it runs that mode's box."""
+    from synthetic import MODE_BOXES, MODE_STARTS, drill_pose, two_mode_demo_set
+    model = learn(two_mode_demo_set(11), 0.15, 2.0, components=2)
+    for mode in (0, 1):
+        controller = SkillController(model)
+        controller.start(MODE_STARTS[mode], np.zeros(7), {"drill": drill_pose(0.5, -0.3, 0.3)})
+        np.testing.assert_allclose(controller.weights.mean[12:15], MODE_BOXES[mode], atol=5e-3)
