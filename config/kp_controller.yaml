@@ -5,7 +5,8 @@ kp_controller:
   ros__parameters:
     # topic of the model document
     model_topic: kp_learner/model
-    # task frames to subscribe to (<frame>/pose); the model's frames must be among them [names [A-Za-z_][A-Za-z0-9_]*]
+    # objects to subscribe to (<object>/pose); the model's task frames and the objects of its context must be among them [names [A-Za-z_][A-Za-z0-9_]*]
+    # (a model with a context, e.g. [plate.x, plate.y], is conditioned on it live: frames: [plate])
     frames: [drill]
     # s: dt of the first cycle, the torque-rate limit's period (a step of 1000 Nm/s times this per command) and the stop timer's period [0.0001 <= value <= 0.01]
     control_period: 0.001

@@ -9,6 +9,9 @@ kp_recorder:
     file_prefix: demo_
     # task frames recorded with each demonstration; pose topic <frame>/pose (read-only)
     frames: [drill]
+    # task context recorded with each demonstration (at its first key position): components <object>.<field>
+    # of the pose on <object>/pose in panda_link0, field x, y or z (m), e.g. [plate.x, plate.y]; [] none (read-only)
+    context: []
     # s (> 0): start_demo and insert_here need a joint state at most this old
     joint_state_timeout: 0.5
     # s (> 0): insert_here needs task frame poses at most this old

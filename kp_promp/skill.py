@@ -407,11 +407,12 @@ class SkillController:
             self._active = self._mailbox
         return True
 
-    def set_context(self, context: ArrayLike) -> bool:
+    def set_context(self, context: ArrayLike, frame_poses: Mapping[str, Pose] | None = None) -> bool:
         """Condition the skill on a new task context ``s`` (eq. 5), mid-motion.
 
         The component is chosen again for it (section III-B, with hysteresis) and the
-        fusion redone for the latest frame poses, as :meth:`set_frames` does for a pose:
+        fusion redone for ``frame_poses`` (default: the latest ones given; new ones are
+        taken in the same fusion), as :meth:`set_frames` does for a pose:
         with a background worker it is submitted, else computed here, and the next cycle
         runs on it. Refused (ValueError) before ``start`` and for a context that is not
         ``context_dim`` finite values. While the gripper holds the object the context is
@@ -420,13 +421,14 @@ class SkillController:
         Parameters
         ----------
         context : array_like (m,)
+        frame_poses : mapping of str to Pose, optional
         """
         if self._active is None:
             raise ValueError("set_context: not started")
         context = self._checked_context(context)
         component = self._activation.update(self.model.component_weights(context, self._start[0]))
         self._conditioning = (context, component)
-        return self.set_frames(self._poses)
+        return self.set_frames(self._poses if frame_poses is None else frame_poses)
 
     def hand_over(self, update: PlanUpdate) -> None:
         """Publish ``update``: the next cycle runs on it (one reference assignment, any thread)."""

@@ -5,7 +5,8 @@ root namespace ``/joint_states``, ``/effort_controller/commands``, ...; all rema
 ---------------------------------------------------------------------------------------------
 srv ``~/start``   std_srvs/Trigger: begin, once there is a model, a joint state younger than
                   ``start_state_timeout`` that a Panda can be in (kp_promp.safety) and a pose of
-                  every task frame of the model stamped at most ``object_pose_timeout`` before it.
+                  every task frame of the model and every object of its context stamped at most
+                  ``object_pose_timeout`` before it.
                   The gains are read now: a gain set at run time is used from the next start.
 srv ``~/stop``    std_srvs/Trigger: end the run (with the safe stop below).
 pub ``effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (Nm), gravity
@@ -14,9 +15,9 @@ pub ``effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (
 pub ``~/reference`` geometry_msgs/PoseStamped: the skill's planned pose now, the mean of the
                   fused trajectory distribution and the interpolated key orientation (every
                   ``reference_divider``-th cycle).
-pub ``~/events``  std_msgs/String: JSON events (started, gripper, done, stopped, idle,
+pub ``~/events``  std_msgs/String: JSON events (started, gripper, component, done, stopped, idle,
                   stale_pose, refused) so that runs can be scored from a bag.
-sub ``joint_states`` (reliable), ``<frame>/pose`` for each name in ``frames`` (best effort: a
+sub ``joint_states`` (reliable), ``<object>/pose`` for each name in ``frames`` (best effort: a
     camera), ``model_topic`` (``kp_learner/model``, latched; a new model is used from the next
     start).
 client ``gripper/command`` std_srvs/SetBool, called (asynchronously) at the key positions
@@ -35,6 +36,18 @@ refused state, a non-finite result) for that long, reported once per reason as a
 event. An object pose whose stamp is more than ``object_pose_timeout`` behind the latest joint
 state's is kept and reported once (stamps, not the wall clock: a lockstep sim's time stands
 still while it waits); poses are ignored while the gripper holds the object.
+
+Task context (eq. 5, :mod:`kp_promp.context`): a model whose context names components of object
+poses (``context_names``, e.g. ``plate.x``) is conditioned on them live: ``~/start`` reads them
+from the latest (filtered) poses of their objects, and every new pose of such an object fuses
+again with the new context (:meth:`kp_promp.skill.SkillController.set_context`, in the callback
+or on the worker as a new frame pose is), which also chooses the mixture component again
+(section III-B, with hysteresis: event ``component`` when it switches; ``started`` gives the
+context and the component chosen for the start position). The objects must be among ``frames``
+(the subscriptions); a model with an unnamed context, or naming objects this node does not
+subscribe to, is refused. A missing, stale or non-finite context is an object pose like any
+other: a non-finite pose is ignored, a stale one kept and reported once (``stale_pose``, with the
+``context`` components it feeds), and ``~/start`` refuses without a fresh one.
 
 Safe stop
 ---------
@@ -95,6 +108,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from kp_promp import kernels
+from kp_promp.context import context_objects, context_values
 from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
 from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
@@ -126,7 +140,8 @@ _READ_ONLY = " (read at start-up)"
 #: The parameters (docs/design.md, kp_controller); config/kp_controller.yaml holds the same defaults.
 PARAMETER_SPECS: dict[str, Spec] = {
     "model_topic": Spec("kp_learner/model", "topic of the model document", check=_topic_problem, read_only=True),
-    "frames": Spec(["drill"], "task frames to subscribe to (<frame>/pose); the model's frames must be among them",
+    "frames": Spec(["drill"], "objects to subscribe to (<object>/pose); the model's task frames and the objects of "
+                              "its context must be among them",
                    check=frames_problem, constraints="names [A-Za-z_][A-Za-z0-9_]*", read_only=True),
     "control_period": Spec(0.001, "s: dt of the first cycle, the torque-rate limit's period (a step of "
                                   "1000 Nm/s times this per command) and the stop timer's period",
@@ -293,14 +308,39 @@ class ControllerNode(Node):
             self.get_logger().error(f"ignored a model: {error}")
             self._event("refused", what="model", reason=str(error))
             return
-        missing = [f for f in model.frames if f != "base" and f not in self._frames]
-        if missing:
-            self.get_logger().error(f"ignored a model learned in frames {missing} this node does not subscribe to")
+        problem = self._model_problem(model)
+        if problem is not None:
+            self.get_logger().error(f"ignored a model: {problem}")
+            self._event("refused", what="model", reason=problem)
             return
         self.model = model
         note = " (used from the next start)" if self.skill is not None else ""
         self.get_logger().info(f"model received: {model.n_key_positions} key positions, T = "
                                f"{model.timing.total:.2f} s{note}")
+
+    def _model_problem(self, model: KPModel) -> str | None:
+        """Why this node cannot run ``model`` (None: it can)."""
+        if model.context_dim and not model.context_names:
+            return (f"its context of {model.context_dim} values has no component names (learned from "
+                    "demonstrations without context_names): this node cannot read it")
+        missing = [f for f in model.frames if f != "base" and f not in self._frames]
+        if missing:
+            return f"it was learned in frames {missing} this node does not subscribe to (parameter frames)"
+        missing = [o for o in context_objects(model.context_names) if o not in self._frames]
+        if missing:
+            return (f"its context {list(model.context_names)} reads objects {missing} this node does not subscribe "
+                    "to (parameter frames)")
+        return None
+
+    def _needed(self, name: str) -> bool:
+        """Whether the model in use needs the pose of object ``name`` (a task frame or its context)."""
+        return name in self.model.frames or name in context_objects(self.model.context_names)
+
+    def _task_context(self, model: KPModel):
+        """``model``'s context from the latest (filtered) object poses, None without one; ValueError if missing."""
+        if not model.context_dim:
+            return None
+        return context_values(model.context_names, self._current_poses())
 
     def _on_pose(self, name: str, message: PoseStamped) -> None:
         try:
@@ -313,7 +353,14 @@ class ControllerNode(Node):
         self._stale_reported.discard(name)
         if self.skill is not None:
             try:
-                self.skill.set_frames(self._current_poses())
+                if name in context_objects(self.skill.model.context_names):  # (a new model waits for the next start)
+                    previous = self.skill.component
+                    self.skill.set_context(self._task_context(self.skill.model), self._current_poses())
+                    if self.skill.component != previous:
+                        self._event("component", component=self.skill.component, previous=previous,
+                                    context=self.skill.context.tolist())
+                else:
+                    self.skill.set_frames(self._current_poses())
             except Exception as error:  # noqa: BLE001 - ValueError expected; the run goes on with the last fusion
                 self._log.warn("frames", f"frames not updated: {error}")
 
@@ -413,7 +460,7 @@ class ControllerNode(Node):
             retiming = self.get_parameter("retiming").value
             skill = SkillController(self.model, gains, robot, self._limits, dt=self._period, retiming=retiming,
                                     background=self._background)
-            events = skill.start(state.q, state.dq, self._current_poses())
+            events = skill.start(state.q, state.dq, self._current_poses(), self._task_context(self.model))
         except Exception as error:  # noqa: BLE001 - ValueError expected; a refused start must not end a stop
             response.success, response.message = False, f"not started: {error}"
             self.get_logger().warning(response.message)
@@ -428,7 +475,8 @@ class ControllerNode(Node):
         self._event("started", duration=self.model.timing.total,
                     gains={**{name: getattr(gains, name) for name in GAIN_PARAMETERS if name != "damping"},
                            "damping": gains.position_damping},
-                    retiming=skill.retiming.enabled, background_fusion=self._background)
+                    retiming=skill.retiming.enabled, background_fusion=self._background,
+                    context=None if skill.context is None else skill.context.tolist(), component=skill.component)
         for event in events:
             self._command_gripper(event.action == "close", event.key)
         # answer the latest state at once: a lockstep sim waits for this command to step
@@ -538,8 +586,8 @@ class ControllerNode(Node):
     # -- helpers ---------------------------------------------------------------------------
 
     def _check_fresh_poses(self, now: float) -> None:
-        """Refuse to start on a missing, old, or pre-reset (later than ``now``) object pose."""
-        for name in self.model.frames:
+        """Refuse to start on a missing, old, or pre-reset (later than ``now``) object pose (frame or context)."""
+        for name in dict.fromkeys([*self.model.frames, *context_objects(self.model.context_names)]):
             if name == "base":
                 continue
             pose_filter = self._filters.get(name)
@@ -575,11 +623,12 @@ class ControllerNode(Node):
             if pose_filter.pose is None:  # none yet: ~/start refused to run without it
                 continue
             age = stamp - pose_filter.stamp
-            if name in self.model.frames and age > self._pose_timeout and name not in self._stale_reported:
+            if self._needed(name) and age > self._pose_timeout and name not in self._stale_reported:
                 self._stale_reported.add(name)
                 self.get_logger().warning(f"pose of {name} is {age:.2f} s old (more than {self._pose_timeout} s): "
                                           "keeping the last one")
-                self._event("stale_pose", frame=name, age=age)
+                feeds = [c for c in self.model.context_names if c.split(".")[0] == name]
+                self._event("stale_pose", frame=name, age=age, **({"context": feeds} if feeds else {}))
 
     def _command_gripper(self, close: bool, key: int) -> None:
         self._event("gripper", action="close" if close else "open", key=key)

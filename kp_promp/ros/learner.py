@@ -9,8 +9,8 @@ pub ``~/model``      std_msgs/String (latched): the model document (JSON, as ``k
                      writes it), so a controller started later gets it.
 pub ``~/mean_path``  nav_msgs/Path (latched): the mean trajectory in ``panda_link0`` for the
                      latest task frame poses (``<frame>/pose``), or those of the last
-                     demonstration until one arrives; updated when a frame moves more than
-                     ``path_update_distance``.
+                     demonstration until one arrives, and the last demonstration's context;
+                     updated when a frame moves more than ``path_update_distance``.
 sub ``<frame>/pose`` geometry_msgs/PoseStamped for each name in ``frames`` (best effort).
 sub ``kp_recorder/events`` std_msgs/String: with ``learn_on_finish`` the learner learns after
                      every successful ``finish_demo``. Topic names are relative (in the root
@@ -21,6 +21,10 @@ components and the regulariser, and optionally ``model_path`` where the model is
 (atomically). Each is checked at start-up and when set; all but ``frames`` (read-only: the pose
 subscriptions) are read when used, so a change takes effect at the next ``~/learn`` (or, for
 ``learn_on_finish``, at the next recorder event; a new ``path_samples`` republishes the mean path).
+
+The task context needs no parameter: the demonstrations name its components (``context_names``,
+as the recorder's ``context`` wrote them), the model keeps the names, and demonstrations whose
+context differs in names or length from the first file's are refused by file name.
 """
 
 from __future__ import annotations
@@ -95,6 +99,7 @@ class LearnerNode(Node):
         self._log = ThrottledLog(self)
         self._frame_poses: dict[str, Pose] = {}
         self._path_poses: dict[str, Pose] = {}
+        self._path_context: np.ndarray | None = None
         self._model_pub = self.create_publisher(String, "~/model", LATCHED)
         self._path_pub = self.create_publisher(PathMsg, "~/mean_path", LATCHED)
         self.create_service(Trigger, "~/learn", self._on_learn)
@@ -145,9 +150,11 @@ class LearnerNode(Node):
         self.model = model
         self._model_pub.publish(String(data=model.to_json()))
         self._path_poses = {**demos[-1].frames, **self._frame_poses}
+        self._path_context = demos[-1].context if model.context_dim else None
         self._publish_path()
         self.get_logger().info(f"learned from {len(demos)} demonstrations in {elapsed * 1e3:.0f} ms: "
-                               f"T = {model.timing.total:.2f} s, frames {list(model.frames)}")
+                               f"T = {model.timing.total:.2f} s, frames {list(model.frames)}, context "
+                               f"{list(model.context_names) or model.context_dim}")
         return model
 
     def _learn_and_report(self) -> tuple[bool, str]:
@@ -197,7 +204,7 @@ class LearnerNode(Node):
     def _publish_path(self) -> None:
         try:
             t = np.linspace(0.0, self.model.timing.total, self.get_parameter("path_samples").value)
-            mean, _ = self.model.trajectory_distribution(t, self._path_poses)
+            mean, _ = self.model.trajectory_distribution(t, self._path_poses, self._path_context)
         except ValueError as error:
             self._log.warn("path", f"no mean path: {error}")
             return

@@ -56,6 +56,13 @@ class Spec:
     def is_double(self) -> bool:
         return isinstance(self.default, float)
 
+    @property
+    def kind(self) -> Parameter.Type:
+        """The ROS type; an empty list default is a string array (a list of names, e.g. none)."""
+        if isinstance(self.default, list) and not self.default:
+            return Parameter.Type.STRING_ARRAY
+        return Parameter.Type.from_parameter_value(self.default)
+
     def descriptor(self) -> ParameterDescriptor:
         descriptor = ParameterDescriptor(description=self.description, read_only=self.read_only,
                                          additional_constraints=self._constraints_text())
@@ -113,7 +120,7 @@ def declare_parameters(node: Node, specs: Mapping[str, Spec],
         if isinstance(value, list) and not value:
             # an empty list has no element type of its own, and declare_parameter would guess one;
             # rclpy's own declaration step takes a parameter of the spec's type (read-only ones too)
-            kind = Parameter.Type.from_parameter_value(spec.default)
+            kind = spec.kind
             descriptor = spec.descriptor()
             descriptor.type = kind.value
             node._declare_parameter_common([Parameter(name, kind, [])], {name: descriptor})  # noqa: SLF001
@@ -147,7 +154,7 @@ def _start_up_value(node: Node, name: str, spec: Spec) -> Any:
     override = node._parameter_overrides.get(name)  # noqa: SLF001
     if override is None:
         return spec.default
-    expected = Parameter.Type.from_parameter_value(spec.default)
+    expected = spec.kind
     override = _as_doubles(override, spec)
     if override.type_ == expected:
         return override.value
@@ -159,7 +166,7 @@ def _start_up_value(node: Node, name: str, spec: Spec) -> Any:
 
 def _as_doubles(parameter: Parameter, spec: Spec) -> Parameter:
     """Integers (or a list of them) where the spec expects doubles, taken as doubles; else unchanged."""
-    expected = Parameter.Type.from_parameter_value(spec.default)
+    expected = spec.kind
     if expected == Parameter.Type.DOUBLE and parameter.type_ == Parameter.Type.INTEGER:
         return Parameter(parameter.name, expected, float(parameter.value))
     if expected == Parameter.Type.DOUBLE_ARRAY and parameter.type_ == Parameter.Type.INTEGER_ARRAY:

@@ -9,6 +9,8 @@ srv ``~/insert_here``  std_srvs/Trigger: store the end-effector pose of the late
                        and the gripper state. Fails, with the reason in the response, without a
                        demonstration in progress, without a joint state younger than
                        ``joint_state_timeout`` or without a pose of every task frame younger than
+                       ``frame_timeout``. The first key position also takes the task context
+                       (``context``), and fails without a pose of each of its objects younger than
                        ``frame_timeout``.
 srv ``~/finish_demo``  std_srvs/Trigger: write the demonstration (at least two key positions) to
                        ``demo_dir/<prefix>NNN.json``, atomically; the message gives the path.
@@ -18,18 +20,19 @@ pub ``~/key_positions`` geometry_msgs/PoseArray (latched): the key poses of the 
 pub ``~/events``       std_msgs/String: one JSON object per service call or command (``event``,
                        ``ok``, ``message``, ``demo``, ``key_positions``, ``stamp``; for
                        ``insert_here`` also ``joint_state_stamp`` and ``frame_stamps``, the stamps of
-                       the messages it used), so that a bag of a teaching session holds the calls and
+                       the messages it used, and at the first key position with a context ``context``
+                       and ``context_stamps``), so that a bag of a teaching session holds the calls and
                        can be replayed exactly.
 sub ``~/command``      std_msgs/String: the same four as words, as a speech front end sends them
                        (``start``, ``insert here``, ``finish``, ``discard``; see :func:`parse_command`).
                        Each is carried out as its service and answered on ``~/events`` with the same
                        event; anything else is refused there (event ``command``, ``ok`` false, the
                        reason) and warned about (throttled).
-sub ``joint_states``   sensor_msgs/JointState; ``<frame>/pose`` geometry_msgs/PoseStamped for each
-                       name in ``frames`` (best effort, like a camera). Both relative: in the root
-                       namespace ``/joint_states`` and ``/<frame>/pose``.
+sub ``joint_states``   sensor_msgs/JointState; ``<object>/pose`` geometry_msgs/PoseStamped for each
+                       name in ``frames`` and each object of ``context`` (best effort, like a camera).
+                       Both relative: in the root namespace ``/joint_states`` and ``/<object>/pose``.
 
-Parameters: :data:`PARAMETER_SPECS` (``demo_dir``, ``file_prefix`` and ``frames`` are read-only:
+Parameters: :data:`PARAMETER_SPECS` (``demo_dir``, ``file_prefix``, ``frames`` and ``context`` are read-only:
 the folder's lock, journal and numbering and the subscriptions are set up at start-up; the
 timeouts and ``gripper_open_width`` are read at each call, so a change takes effect at once).
 
@@ -39,6 +42,14 @@ Decisions
   ``gripper_open_width`` (a grasped drill keeps the fingers apart, but not fully open).
 * The task frames' poses of a demonstration are those at the last key position before the
   gripper first closes: after that the object moves with the hand.
+* The task context (``context``, e.g. ``["plate.x", "plate.y"]``: components of object poses,
+  :mod:`kp_promp.context`; only positions, x, y, z) is the one at the first key position: the task
+  as it was when the motion began, before the arm touched anything (a pushed plate moves). A
+  malformed component or an unknown field refuses the start-up (exit code 2); an object whose pose
+  never comes, or a non-finite one (such messages are ignored), makes the first ``insert_here``
+  fail, naming the topic, and ``finish_demo`` refuses a demonstration without a context (one
+  restored from a journal of a recorder without it); the demonstration in progress is kept.
+  The files name the components (``context_names``), which the learner passes on to the model.
 * Nothing finished is ever lost: a finished demonstration is validated as the learner will
   load it, written to a temporary file, synced and linked to its name, which never replaces
   an existing file (another number is taken instead); numbering continues after the highest
@@ -76,6 +87,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from kp_promp.context import context_objects, context_problem, context_values
 from kp_promp.demonstration import Demonstration, KeyPose, pose_from_document
 from kp_promp.documents import atomic_write_json, read_json, remove_temporaries
 from kp_promp.robot import BASE_FRAME
@@ -119,6 +131,10 @@ PARAMETER_SPECS: dict[str, Spec] = {
                         check=file_prefix_problem, constraints="letters, digits, '_', '-', '.'"),
     "frames": Spec(["drill"], "task frames recorded with each demonstration; pose topic <frame>/pose",
                    read_only=True, check=frames_problem, constraints="names [A-Za-z_][A-Za-z0-9_]*"),
+    "context": Spec([], "task context recorded with each demonstration (at its first key position): components "
+                        "<object>.<field> of the pose on <object>/pose in panda_link0, field x, y or z (m)",
+                    read_only=True, check=lambda v: context_problem([c for c in v if c]),
+                    constraints="<object>.<field>, field x, y or z; e.g. [plate.x, plate.y]"),
     "joint_state_timeout": Spec(0.5, "s: start_demo and insert_here need a joint state at most this old",
                                 low=0.0, low_open=True),
     "frame_timeout": Spec(1.0, "s: insert_here needs task frame poses at most this old", low=0.0, low_open=True),
@@ -157,22 +173,24 @@ class RecorderNode(Node):
         self.demo_dir = Path(self.get_parameter("demo_dir").value).expanduser()
         self.prefix = self.get_parameter("file_prefix").value
         self.frames = [f for f in self.get_parameter("frames").value if f]
+        self.context_names = tuple(c for c in self.get_parameter("context").value if c)
+        objects = dict.fromkeys([*self.frames, *context_objects(self.context_names)])
         self.demo_dir.mkdir(parents=True, exist_ok=True)
         self._lock = _lock_folder(self.demo_dir)
         self._remove_temporaries()
         self.robot = RobotDescription(self)
         self._log = ThrottledLog(self)
         self._joint_state = None  # (ArmState, steady receive time)
-        self._frame_poses: dict[str, tuple[Pose, float, float]] = {}  # pose, receive time, stamp
+        self._frame_poses: dict[str, tuple[Pose, float, float]] = {}  # per object: pose, receive time, stamp
         self._demo: dict | None = None
         self._demo_start = 0.0
         self._key_pub = self.create_publisher(PoseArray, "~/key_positions", LATCHED)
         self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
         self._joint_topic = self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                                      RELIABLE).topic_name
-        self._frame_topics = {name: self.create_subscription(
+        self._pose_topics = {name: self.create_subscription(
             PoseStamped, f"{name}/pose", lambda m, n=name: self._on_frame(n, m), SENSOR).topic_name
-            for name in self.frames}
+            for name in objects}
         self._handlers = {"start_demo": self._start, "insert_here": self._insert, "finish_demo": self._finish,
                           "discard_demo": self._discard}
         for name, handler in self._handlers.items():
@@ -181,7 +199,8 @@ class RecorderNode(Node):
         self.create_subscription(String, "~/command", self._on_command, RELIABLE)
         self._restore_journal()
         self._publish_keys()
-        self.get_logger().info(f"recording to {self.demo_dir} (next: {self._next_path().name}), frames {self.frames}")
+        self.get_logger().info(f"recording to {self.demo_dir} (next: {self._next_path().name}), frames {self.frames}"
+                               f", context {list(self.context_names)}")
 
     def close(self) -> None:
         """Release the lock on ``demo_dir`` (the OS would when the process ends)."""
@@ -246,7 +265,8 @@ class RecorderNode(Node):
         if self._demo is not None:
             raise ValueError(f"demonstration {self._demo['number']} is in progress: finish or discard it first")
         self._fresh_joint_state()  # refused now rather than at the first insert_here
-        self._demo = {"number": self._next_number(), "keys": [], "frames": {}, "start_joint_positions": None}
+        self._demo = {"number": self._next_number(), "keys": [], "frames": {}, "start_joint_positions": None,
+                      "context": None}
         self._demo_start = self.get_clock().now().nanoseconds * 1e-9
         self._journal()
         self._publish_keys()
@@ -262,11 +282,17 @@ class RecorderNode(Node):
                              f"{self.robot.names.prefix} has no bundled model)")
         state = self._fresh_joint_state()
         plausible_joint_positions(state.q, "joint state q", robot.limits)
-        frames = self._fresh_frames() if self._frames_open() else None
+        frames = self._fresh_poses(self.frames) if self._frames_open() else None
+        first = not self._demo["keys"]
+        context = self._fresh_context() if first and self.context_names else None
         # the stamps of the messages used make the event reproducible from a bag
         provenance = {"joint_state_stamp": state.stamp}
         if frames is not None:
             provenance["frame_stamps"] = {name: self._frame_poses[name][2] for name in frames}
+        if context is not None:
+            provenance["context"] = context.tolist()
+            provenance["context_stamps"] = {name: self._frame_poses[name][2]
+                                            for name in context_objects(self.context_names)}
         if not np.isfinite(state.finger_width):
             fingers = " and ".join(self.robot.names.finger_joints)
             raise ValueError(f"the joint state has no finite {fingers} positions: the gripper state is unknown")
@@ -279,6 +305,8 @@ class RecorderNode(Node):
             self._demo["frames"] = frames
         if self._demo["start_joint_positions"] is None:
             self._demo["start_joint_positions"] = state.q.copy()
+        if context is not None:
+            self._demo["context"] = context
         self._journal()
         self._publish_keys()
         p = np.round(position, 4).tolist()
@@ -293,6 +321,9 @@ class RecorderNode(Node):
         missing = [f for f in self.frames if f not in self._demo["frames"]]
         if missing:
             raise ValueError(f"no pose of {missing} was recorded with this demonstration")
+        if self.context_names and self._demo["context"] is None:
+            raise ValueError(f"no context {list(self.context_names)} was recorded with this demonstration (the first "
+                             "key position takes it): discard it and record it again")
         document = self._as_demonstration(self._demo).to_document()
         Demonstration.from_document(document, f"demonstration {self._demo['number']}")  # as the learner loads it
         path = self._write_new(document)
@@ -337,12 +368,17 @@ class RecorderNode(Node):
         """Frame poses are taken until the gripper first closes (then the object is in hand)."""
         return all(k.gripper == "open" for k in self._demo["keys"])
 
-    def _fresh_frames(self) -> dict[str, Pose]:
+    def _fresh_context(self) -> np.ndarray:
+        """The context (m,) from the objects' poses, each at most ``frame_timeout`` old."""
+        return context_values(self.context_names, self._fresh_poses(context_objects(self.context_names)))
+
+    def _fresh_poses(self, names) -> dict[str, Pose]:
+        """The poses of the objects ``names``, each at most ``frame_timeout`` old."""
         timeout = self.get_parameter("frame_timeout").value
         frames = {}
-        for name in self.frames:
+        for name in names:
             if name not in self._frame_poses:
-                raise ValueError(f"no pose of frame {name!r} received yet on {self._frame_topics[name]}")
+                raise ValueError(f"no pose of {name!r} received yet on {self._pose_topics[name]}")
             pose, received, _ = self._frame_poses[name]
             if time.monotonic() - received > timeout:
                 raise ValueError(f"the pose of {name!r} is {time.monotonic() - received:.2f} s old (timeout "
@@ -351,8 +387,9 @@ class RecorderNode(Node):
         return frames
 
     def _as_demonstration(self, demo: dict) -> Demonstration:
-        return Demonstration(tuple(demo["keys"]), dict(demo["frames"]), np.zeros(0), demo["start_joint_positions"],
-                             str(self._path(demo["number"])))
+        context = np.zeros(0) if demo["context"] is None else demo["context"]
+        return Demonstration(tuple(demo["keys"]), dict(demo["frames"]), context, demo["start_joint_positions"],
+                             str(self._path(demo["number"])), self.context_names if demo["context"] is not None else ())
 
     def _file_names(self) -> str:
         """Regular expression of the demonstration files' names, the number as group 1."""
@@ -377,7 +414,9 @@ class RecorderNode(Node):
         partial = self._as_demonstration(self._demo).to_document()
         document = {"number": self._demo["number"], "start": self._demo_start,
                     "key_positions": partial["key_positions"], "frames": partial["frames"],
-                    "start_joint_positions": partial.get("start_joint_positions")}
+                    "start_joint_positions": partial.get("start_joint_positions"),
+                    "context": partial["context"] if self._demo["context"] is not None else None,
+                    "context_names": list(self.context_names)}
         atomic_write_json(self.demo_dir / JOURNAL, document)
 
     def _remove_temporaries(self) -> None:
@@ -428,10 +467,16 @@ class RecorderNode(Node):
         number = document["number"]
         if not isinstance(number, int) or number < 1:
             raise ValueError(f"number: expected a positive integer, got {number!r}")
+        context = document.get("context")
+        if context is not None:
+            if document.get("context_names") != list(self.context_names):
+                raise ValueError(f"its context {document.get('context_names')} is not this recorder's "
+                                 f"{list(self.context_names)}")
+            context = finite_array(context, "context", shape=(len(self.context_names),))
         demo = {"number": number, "keys": keys,
                 "frames": {n: pose_from_document(p, f"frames.{n}") for n, p in frames.items()},
                 "start_joint_positions": None if start is None else
-                plausible_joint_positions(start, "start_joint_positions")}
+                plausible_joint_positions(start, "start_joint_positions"), "context": context}
         return demo, float(finite_array(document["start"], "start", shape=()))
 
     @staticmethod
