@@ -175,3 +175,24 @@ def test_context_is_recorded_learned_and_conditioned_on_live(ros, launch, tmp_pa
     assert labels[switch][0] - first_moved <= 0.025, labels[switch][0] - first_moved
     assert len(labels) - switch > 50
     assert controller.alive(), controller.output()
+
+
+def test_a_restarted_recorder_keeps_the_context_of_the_demonstration_in_progress(ros, launch, tmp_path):
+    arguments = ("--ros-args", "-p", f"demo_dir:={tmp_path}", "-p", "frames:=['']", "-p", "context:=[plate.y]")
+    recorder = launch("kp_recorder", *arguments)
+    scene = Scene(ros)
+    scene.plate = np.array([0.5, 0.07])
+    wait_for_recorder(ros)
+    assert ros.spin_until(lambda: call(ros, "start_demo").success, 20)
+    assert ros.spin_until(lambda: call(ros, "insert_here").success, 20)
+    recorder.kill()  # the journal holds the first key position and its context
+    scene.plate = np.array([0.5, -0.2])  # moved since: the demonstration's context stays the first one
+    restarted = launch("kp_recorder", *arguments)
+    wait_for_recorder(ros)
+    assert ros.spin_until(lambda: "restored an unfinished demonstration" in restarted.output(), 20)
+    scene.q = READY_CONFIGURATION + REACH
+    ros.spin_for(0.1)
+    assert call(ros, "insert_here").success
+    assert call(ros, "finish_demo").success
+    (demo,) = load_demonstrations(sorted(tmp_path.glob("demo_*.json")))
+    assert demo.context_names == ("plate.y",) and demo.context.tolist() == [0.07]

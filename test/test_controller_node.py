@@ -535,3 +535,20 @@ def test_models_that_do_not_load_are_refused_and_the_node_lives_on(ros, launch):
     assert ros.spin_until(lambda: "nested deeper than 32 levels of arrays and objects" in controller.output(), 10)
     assert ros.spin_until(lambda: len(controller.of_kind("refused")) == 3, 10)
     assert controller.process.alive() and not controller.commands
+
+
+def test_models_whose_context_the_node_cannot_read_are_refused(ros, launch):
+    """A context of objects this node does not subscribe to, or without names: refused, the node lives on."""
+    from synthetic import plate_demo_set
+    controller = Controller(ros, launch)  # frames: [drill]
+    plate = learn(plate_demo_set(3), 0.15, 2.0)
+    controller.model_pub.publish(String(data=plate.to_json()))
+    assert ros.spin_until(lambda: len(controller.of_kind("refused")) == 1, 10), controller.output()
+    assert "reads objects ['plate'] this node does not subscribe to" in controller.of_kind("refused")[0]["reason"]
+    unnamed = json.loads(plate.to_json())
+    unnamed["context_names"] = []
+    controller.model_pub.publish(String(data=json.dumps(unnamed)))
+    assert ros.spin_until(lambda: len(controller.of_kind("refused")) == 2, 10), controller.output()
+    assert "has no component names" in controller.of_kind("refused")[1]["reason"]
+    assert "no model" in controller.call("start").message
+    assert controller.process.alive() and not controller.commands
