@@ -3,10 +3,11 @@
 A demonstration is a list of key poses (end-effector position, orientation and the
 gripper state to be in when the pose is reached), the poses of the task frames (e.g.
 the drill) at the time, an optional task context ``s`` with the names of its components
-(:mod:`kp_promp.context`, e.g. ``plate.x``) and an optional start joint configuration. Files are validated against ``msg_schemas/demonstration.schema.json``
-and then checked for what a schema cannot say (finite numbers, unit quaternions, every
-position within :data:`~kp_promp.validation.MAX_POSITION_DISTANCE` of the base, the start
-configuration within the Panda's joint range); every error names the file and the field.
+(:mod:`kp_promp.context`, e.g. ``plate.x``) and an optional start joint configuration.
+Files are validated against ``msg_schemas/demonstration.schema.json`` and then checked
+for what a schema cannot say (finite numbers, unit quaternions, every position within
+:data:`~kp_promp.validation.MAX_POSITION_DISTANCE` of the base, the start configuration
+within the Panda's joint range); every error names the file and the field.
 """
 
 from __future__ import annotations

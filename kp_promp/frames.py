@@ -40,8 +40,8 @@ from kp_promp.timing import Timing
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 
-__all__ = ["BASE", "SWITCH_RATIO", "ComponentActivation", "FrameComponent", "FramedMixture", "choose_frames", "clustering_features",
-           "fit_frame_components", "frame_affine", "information_to_base", "to_frame"]
+__all__ = ["BASE", "SWITCH_RATIO", "ComponentActivation", "FrameComponent", "FramedMixture", "choose_frames",
+           "clustering_features", "fit_frame_components", "frame_affine", "information_to_base", "to_frame"]
 
 #: Name of the robot's base frame, in which every pose is given.
 BASE = "base"

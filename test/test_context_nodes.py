@@ -9,7 +9,6 @@ import json
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.duration import Duration
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -50,7 +49,7 @@ class Scene:
             return
         pose = PoseStamped()
         pose.header.frame_id, pose.header.stamp = "panda_link0", stamp
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = float(self.plate[0]), float(self.plate[1]), 0.0
+        pose.pose.position.x, pose.pose.position.y = float(self.plate[0]), float(self.plate[1])
         pose.pose.orientation.w = 1.0
         self.plate_pub.publish(pose)
         self.plate_stamps.append((stamp.sec + 1e-9 * stamp.nanosec, *self.plate))
