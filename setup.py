@@ -17,6 +17,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+        (f"share/{PACKAGE}/foxglove", ["docs/foxglove/kp_promp.json"]),  # the Foxglove layout
     ],
     install_requires=["setuptools"],
     zip_safe=False,
@@ -34,6 +35,7 @@ setup(
             "kp_controller = kp_promp.ros.controller:main",
             "mcap_recorder = kp_promp.ros.mcap_recorder:main",
             "mcap_player = kp_promp.ros.mcap_player:main",
+            "kp_viewer = kp_promp.ros.viewer:main",
             "sim_bridge = sim_bridge.node:main",
             "sim_teacher = sim_bridge.teacher:main",
             "kp-promp-bringup = kp_promp.ros.bringup:main",
