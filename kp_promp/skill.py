@@ -315,6 +315,7 @@ class SkillController:
         """The state of a run before it starts: phase 0, no gripper action done, no fusion yet."""
         self.phase, self._dwell, self._next_action, self._hold = 0.0, 0.0, 0, False
         self._holding_payload, self._closing = self.model.gripper[0] == "closed", False
+        self._grasped = False  # a grasp (close action) of this run holds the object: its pose is not followed
         self.guard.reset()
         self._active: PlanUpdate | None = None
         self._mailbox: PlanUpdate | None = None
@@ -389,11 +390,13 @@ class SkillController:
     def set_frames(self, frame_poses: Mapping[str, Pose]) -> bool:
         """Fuse the frames for new object poses (eq. 6), re-anchor the start, re-time if due.
 
-        Ignored (returns False) while the gripper holds the object: it then moves with
-        the hand, and following it would drag the skill along. With a background worker
+        Ignored (returns False) while the gripper holds the object it grasped in this run
+        (from a close action to the next open): it then moves with the hand, and following
+        it would drag the skill along. A skill whose gripper is closed from the start (a
+        push with closed fingers) grasped nothing and follows. With a background worker
         this only checks that every frame has a pose and submits them.
         """
-        if self._active is not None and (self._holding_payload or self._closing):
+        if self._active is not None and self._grasped:
             return False
         if self._worker is not None and self._active is not None:
             if isinstance(self.model, FramedMixture):
@@ -415,8 +418,8 @@ class SkillController:
         taken in the same fusion), as :meth:`set_frames` does for a pose:
         with a background worker it is submitted, else computed here, and the next cycle
         runs on it. Refused (ValueError) before ``start`` and for a context that is not
-        ``context_dim`` finite values. While the gripper holds the object the context is
-        kept for later fusions but nothing is fused (returns False), as for the frames.
+        ``context_dim`` finite values. While the gripper holds a grasped object the context
+        is kept for later fusions but nothing is fused (returns False), as for the frames.
 
         Parameters
         ----------
@@ -504,7 +507,7 @@ class SkillController:
         update = self._mailbox
         if update is self._active:
             return
-        if self._holding_payload or self._closing:  # computed from a pose of before the grasp
+        if self._grasped:  # computed from a pose of before the grasp
             self._mailbox = self._active
             return
         if update.switch is not None and self.phase > update.switch:  # too late for its timing
@@ -535,6 +538,7 @@ class SkillController:
             # the load is let go at once when opening, carried only once the gripper closed
             self._closing = event.action == "close" and self._dwell > 0.0
             self._holding_payload = event.action == "close" and not self._closing
+            self._grasped = event.action == "close"
         return tuple(events), self._dwell > 0.0 or self.phase >= knots[-1]
 
     @property

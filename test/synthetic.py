@@ -62,17 +62,19 @@ PLATE_CONTEXT = ("plate.x", "plate.y")
 PUSH_OFFSETS = np.array([[-0.10, 0.0, 0.15], [-0.10, 0.0, 0.05], [0.02, 0.0, 0.05], [0.02, 0.0, 0.15]])
 
 
-def plate_pushing(plate_xy, source: str = "<synthetic>") -> Demonstration:
+def plate_pushing(plate_xy, source: str = "<synthetic>", gripper: str = "open") -> Demonstration:
     """Start, then four key positions that move rigidly with the plate; context = plate x, y."""
     plate = np.array([plate_xy[0], plate_xy[1], 0.0])
     positions = [START, *(plate + PUSH_OFFSETS)]
-    keys = tuple(KeyPose(Pose(np.asarray(p, float), TOP_DOWN.as_quat())) for p in positions)
+    keys = tuple(KeyPose(Pose(np.asarray(p, float), TOP_DOWN.as_quat()), gripper) for p in positions)
     return Demonstration(keys, {}, np.array(plate_xy, float), source=source, context_names=PLATE_CONTEXT)
 
 
-def plate_demo_set(seed: int, n: int = 8) -> list[Demonstration]:
+def plate_demo_set(seed: int, n: int = 8, gripper: str = "open") -> list[Demonstration]:
+    """Plate pushes for random plate positions; ``gripper`` the state throughout (pushing with closed fingers)."""
     rng = np.random.default_rng(seed)
-    return [plate_pushing((rng.uniform(0.40, 0.60), rng.uniform(-0.20, 0.20)), f"plate{k}.json") for k in range(n)]
+    return [plate_pushing((rng.uniform(0.40, 0.60), rng.uniform(-0.20, 0.20)), f"plate{k}.json", gripper)
+            for k in range(n)]
 
 
 # -- two modes of pick-and-place that differ by start configuration and box -------------------------------------

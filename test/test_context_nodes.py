@@ -169,9 +169,12 @@ def test_context_is_recorded_learned_and_conditioned_on_live(ros, launch, tmp_pa
             assert stamp < moved_at, (stamp - t0, errors)
     switch = next(k for k, (_, label) in enumerate(labels) if label == "s2")
     assert all(label == "s1" for _, label in labels[:switch]) and all(label == "s2" for _, label in labels[switch:])
-    # the first reference for s2 comes within a few cycles (5 ms each) of the first moved plate pose
+    # the first reference for s2 comes within a few cycles of the first moved plate pose: the pose callback
+    # fuses, the next cycle runs on it; the cycles between are those the executor took before the pose
+    # (its joint state and the pose are stamped alike but travel on two topics)
     first_moved = min(stamp for stamp, x, _ in scene.plate_stamps if x == s2[0])
-    assert labels[switch][0] - first_moved <= 0.025, labels[switch][0] - first_moved
+    late = [stamp for stamp, _ in labels[:switch] if stamp >= first_moved]
+    assert len(late) <= 10, (len(late), labels[switch][0] - first_moved)
     assert len(labels) - switch > 50
     assert controller.alive(), controller.output()
 

@@ -314,10 +314,11 @@ def test_an_empty_grasp_carries_no_payload(model):
     assert np.abs(held - empty).max() > 0.5, "the 1 kg feedforward is gone when the fingers closed on nothing"
 
 
-def test_a_moved_plate_mid_run_changes_the_reference_within_a_cycle():
+@pytest.mark.parametrize("gripper", ["open", "closed"])  # closed: pushing with closed fingers, nothing grasped
+def test_a_moved_plate_mid_run_changes_the_reference_within_a_cycle(gripper):
     """set_context (eq. 5): the next cycle runs on key positions moved with the plate; NaN is refused."""
     from synthetic import plate_demo_set
-    model = learn(plate_demo_set(3), 0.15, 2.0)
+    model = learn(plate_demo_set(3, gripper=gripper), 0.15, 2.0)
     robot = PandaModel()
     s1, s2 = np.array([0.45, -0.1]), np.array([0.55, 0.1])
     moved, still = SkillController(model, robot=robot), SkillController(model, robot=robot)
