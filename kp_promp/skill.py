@@ -24,6 +24,15 @@ The skill starts from where the robot is: at ``start`` the weight distribution i
 conditioned on the measured start position and velocity (the first key position and
 the start velocity of ``w``), and that observation is kept when the frames move.
 
+Task context and component (section III-B, eq. 5): ``start`` takes the context ``s`` and
+:meth:`SkillController.set_context` a new one mid-motion; a new context is fused exactly as
+a new object pose (the same :meth:`SkillController.replan`, in the call or on the worker),
+as both are conditioning inputs. The mixture component that runs is chosen at ``start``
+from its responsibilities for the measured start position and the context, and chosen
+again at every new context, from the same start position (the state the demonstrations'
+first key positions explain), with the hysteresis of
+:class:`kp_promp.frames.ComponentActivation`: it never flips back and forth within one run.
+
 Online re-timing (an extension, :mod:`kp_promp.retiming`): when a new fusion moves a
 remaining key position by more than ``RetimingOptions.threshold`` from those the current
 timing was computed for, the rest of the motion is re-timed (eq. 3 from the current
@@ -53,18 +62,19 @@ from dataclasses import dataclass, field, replace
 from typing import Mapping, Protocol, Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from kp_promp import quaternion as quat
 from kp_promp.basis import OptimalBasis
 from kp_promp.controller import TrajectoryTracker
 from kp_promp.distribution import Gaussian
-from kp_promp.frames import FramedMixture
+from kp_promp.frames import ComponentActivation, FramedMixture
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.retiming import Plan, RestTiming, retimed_plan
 from kp_promp.robot import JOINT_FRICTION, PandaLimits, PandaModel, READY_CONFIGURATION
 from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
 from kp_promp.transforms import Pose
+from kp_promp.validation import finite_array
 from kp_promp.worker import LatestRequestWorker
 
 __all__ = ["ControllerGains", "GripperEvent", "PlanUpdate", "RetimingOptions", "SkillBasis", "SkillController",
@@ -111,10 +121,13 @@ class SkillModel(Protocol):
     gripper: tuple[str, ...]
     timing: object
     n_key_positions: int
+    context_dim: int
 
-    def weight_distribution(self, poses: Mapping[str, Pose], context=None) -> Gaussian: ...
+    def component_weights(self, context=None, start=None) -> NDArray: ...
 
-    def key_orientations(self, poses: Mapping[str, Pose], context=None,
+    def weight_distribution(self, poses: Mapping[str, Pose], context=None, component=None) -> Gaussian: ...
+
+    def key_orientations(self, poses: Mapping[str, Pose], context=None, component=None,
                          initial: Sequence[OrientationGaussian] = ()) -> tuple[OrientationGaussian, ...]: ...
 
 
@@ -291,7 +304,10 @@ class SkillController:
                               1.0 / gains.posture_task_std**2)
         self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
         self._start: tuple[NDArray, NDArray] | None = None
-        self._context = None
+        # what the fusion is conditioned on besides the frames: (context, component), replaced whole
+        self._conditioning: tuple[NDArray | None, int | None] = (None, None)
+        self._activation = ComponentActivation()
+        self._poses: dict[str, Pose] = {}
         self._retiming_seconds = 0.0  # wall time of the last re-timing (sets the lead of the next)
         self._reset()
 
@@ -299,6 +315,7 @@ class SkillController:
         """The state of a run before it starts: phase 0, no gripper action done, no fusion yet."""
         self.phase, self._dwell, self._next_action, self._hold = 0.0, 0.0, 0, False
         self._holding_payload, self._closing = self.model.gripper[0] == "closed", False
+        self._grasped = False  # a grasp (close action) of this run holds the object: its pose is not followed
         self.guard.reset()
         self._active: PlanUpdate | None = None
         self._mailbox: PlanUpdate | None = None
@@ -306,14 +323,41 @@ class SkillController:
 
     # -- set-up -------------------------------------------------------------------------------
 
-    def start(self, q: NDArray, dq: NDArray, frame_poses: Mapping[str, Pose], context=None) -> tuple[GripperEvent, ...]:
-        """Begin at phase 0 from the measured state; returns the gripper state to set now."""
+    def start(self, q: NDArray, dq: NDArray, frame_poses: Mapping[str, Pose],
+              context: ArrayLike | None = None) -> tuple[GripperEvent, ...]:
+        """Begin at phase 0 from the measured state; returns the gripper state to set now.
+
+        ``context`` (m,) is the task context ``s`` (required when the model has one); the
+        component is chosen for it and the start position (section III-B).
+        """
+        context = self._checked_context(context)
         position, _, jacobian, _ = self.robot.kinematics(q, dq)
         self._start = (position, jacobian[:3] @ dq)
-        self._context = context
+        self._activation = ComponentActivation()
+        self._conditioning = (context, self._activation.update(self.model.component_weights(context, position)))
         self._reset()
         self.set_frames(frame_poses)
         return (GripperEvent(0, _action(None, self.model.gripper[0])),)
+
+    def _checked_context(self, context: ArrayLike | None) -> NDArray | None:
+        """The context as the model needs it: None without one, else finite (m,)."""
+        if self.model.context_dim == 0:
+            if context is not None and np.size(context) != 0:
+                raise ValueError("context: the model was learned without context")
+            return None
+        if context is None:
+            raise ValueError(f"context: the model needs a context of {self.model.context_dim} values")
+        return finite_array(context, "context", shape=(self.model.context_dim,))
+
+    @property
+    def context(self) -> NDArray | None:
+        """The task context the fusion is conditioned on (None: the model has none)."""
+        return self._conditioning[0]
+
+    @property
+    def component(self) -> int | None:
+        """The active mixture component (None before ``start``)."""
+        return self._conditioning[1]
 
     @property
     def weights(self) -> Gaussian | None:
@@ -346,21 +390,48 @@ class SkillController:
     def set_frames(self, frame_poses: Mapping[str, Pose]) -> bool:
         """Fuse the frames for new object poses (eq. 6), re-anchor the start, re-time if due.
 
-        Ignored (returns False) while the gripper holds the object: it then moves with
-        the hand, and following it would drag the skill along. With a background worker
+        Ignored (returns False) while the gripper holds the object it grasped in this run
+        (from a close action to the next open): it then moves with the hand, and following
+        it would drag the skill along. A skill whose gripper is closed from the start (a
+        push with closed fingers) grasped nothing and follows. With a background worker
         this only checks that every frame has a pose and submits them.
         """
-        if self._active is not None and (self._holding_payload or self._closing):
+        if self._active is not None and self._grasped:
             return False
         if self._worker is not None and self._active is not None:
             if isinstance(self.model, FramedMixture):
                 self.model.frame_poses(frame_poses)  # a missing frame is refused here, as without the worker
-            self._worker.submit(dict(frame_poses))
+            self._poses = dict(frame_poses)
+            self._worker.submit(self._poses)
             return True
         self.hand_over(self.replan(frame_poses))
+        self._poses = dict(frame_poses)
         if self._active is None:  # at start: the first fusion is in force at once
             self._active = self._mailbox
         return True
+
+    def set_context(self, context: ArrayLike, frame_poses: Mapping[str, Pose] | None = None) -> bool:
+        """Condition the skill on a new task context ``s`` (eq. 5), mid-motion.
+
+        The component is chosen again for it (section III-B, with hysteresis) and the
+        fusion redone for ``frame_poses`` (default: the latest ones given; new ones are
+        taken in the same fusion), as :meth:`set_frames` does for a pose:
+        with a background worker it is submitted, else computed here, and the next cycle
+        runs on it. Refused (ValueError) before ``start`` and for a context that is not
+        ``context_dim`` finite values. While the gripper holds a grasped object the context
+        is kept for later fusions but nothing is fused (returns False), as for the frames.
+
+        Parameters
+        ----------
+        context : array_like (m,)
+        frame_poses : mapping of str to Pose, optional
+        """
+        if self._active is None:
+            raise ValueError("set_context: not started")
+        context = self._checked_context(context)
+        component = self._activation.update(self.model.component_weights(context, self._start[0]))
+        self._conditioning = (context, component)
+        return self.set_frames(self._poses if frame_poses is None else frame_poses)
 
     def hand_over(self, update: PlanUpdate) -> None:
         """Publish ``update``: the next cycle runs on it (one reference assignment, any thread)."""
@@ -383,15 +454,16 @@ class SkillController:
         reads the phase, a float, and immutable updates only).
         """
         current = self._mailbox
+        context, component = self._conditioning
         # off the control thread the compiled kernels (if warmed up) keep the interpreter lock free
         fast = {"compiled": True} if self._worker is not None and isinstance(self.model, FramedMixture) else {}
-        fused = self.model.weight_distribution(frame_poses, self._context, **fast)
+        fused = self.model.weight_distribution(frame_poses, context, component=component, **fast)
         if self._start is not None:
             phi, phi_d, _ = self.tracker.basis_matrices(0.0)
             noise = self.gains.start_std**2 * np.eye(6)
             fused = self.tracker.condition(fused, phi, phi_d, *self._start, noise=noise)
         checkpoint()
-        orientations = self.model.key_orientations(frame_poses, self._context,
+        orientations = self.model.key_orientations(frame_poses, context, component=component,
                                                    initial=() if current is None else current.orientations, **fast)
         means = np.array([o.mean for o in orientations])
         rotvecs = quat.relative_rotvec(means[:-1], means[1:])  # per segment, for the interpolation
@@ -435,7 +507,7 @@ class SkillController:
         update = self._mailbox
         if update is self._active:
             return
-        if self._holding_payload or self._closing:  # computed from a pose of before the grasp
+        if self._grasped:  # computed from a pose of before the grasp
             self._mailbox = self._active
             return
         if update.switch is not None and self.phase > update.switch:  # too late for its timing
@@ -466,6 +538,7 @@ class SkillController:
             # the load is let go at once when opening, carried only once the gripper closed
             self._closing = event.action == "close" and self._dwell > 0.0
             self._holding_payload = event.action == "close" and not self._closing
+            self._grasped = event.action == "close"
         return tuple(events), self._dwell > 0.0 or self.phase >= knots[-1]
 
     @property
