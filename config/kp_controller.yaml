@@ -44,6 +44,10 @@ kp_controller:
     payload_mass: 0.0
     # fraction of the nominal joint friction fed forward [0.0 <= value <= 1.0; run time]
     friction_compensation: 0.8
+    # Mahalanobis distance d_0 of the TCP from the reference's distribution (with Sigma_y) at which the skill's phase runs at half speed, rate 1 / (1 + (d / d_0)^2): the reference waits while the arm is pushed off (phase slowing, kp_promp.phase; an extension); 0: off, the phase runs with the clock as in the paper; used from the next ~/start [0.0 <= value <= 100.0; run time]
+    phase_slowing_distance: 0.0
+    # s: low-pass filter of the phase rate (it changes by at most 1/T per s, the reference's acceleration by at most v / T); used from the next ~/start [0.001 <= value <= 10.0; run time]
+    phase_rate_time_constant: 0.1
     # re-time the rest of the motion from the current reference when a new object pose moves the remaining key positions (eq. 3's exact limits); false: the offline timing, as in the paper; used from the next ~/start [run time]
     retiming: false
     # fuse a new object pose (eq. 5-6, the key orientations) and re-time on a worker thread, the latest pose winning: every cycle within budget (a real arm); false: in the pose callback, deterministic for lockstep runs and replays (read-only)

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from kp_promp.basis import OptimalBasis
 from kp_promp.distribution import Gaussian
+from kp_promp.phase import scale_rows
 
 __all__ = ["TrackingCommand", "TrajectoryTracker"]
 
@@ -81,26 +82,31 @@ class TrajectoryTracker:
         k_eig, d_eig = np.linalg.eigvalsh(self.stiffness), np.linalg.eigvalsh(self.damping)
         self.gain_bounds = ((min_gain_ratio[0] * k_eig[0], k_eig[-1]), (min_gain_ratio[1] * d_eig[0], d_eig[-1]))
 
-    def basis_matrices(self, t: float, hold: bool = False, basis: OptimalBasis | None = None
-                       ) -> tuple[NDArray, NDArray, NDArray]:
+    def basis_matrices(self, t: float, hold: bool = False, basis: OptimalBasis | None = None,
+                       rate: tuple[float, float] | None = None) -> tuple[NDArray, NDArray, NDArray]:
         """``Phi``, ``Phid``, ``Phidd`` (each (d, (N+2) d)) at ``t``; zero derivatives to hold.
 
         ``basis`` replaces the tracker's own (e.g. a re-timed rest, :mod:`kp_promp.retiming`).
+        ``rate`` ``(r, dr/dt)``: the phase ``t`` advances at ``r`` (phase slowing,
+        :func:`kp_promp.phase.scale_rows`); None: with the clock.
         """
         rows = (self.basis if basis is None else basis).rows_at(t)
+        if rate is not None:
+            rows = scale_rows(rows, *rate)
         if hold:
             rows[1:] = 0.0
         phi, phi_d, phi_dd = self.basis.expand(rows)
         return phi, phi_d, phi_dd
 
     def command(self, weights: Gaussian, t: float, y: NDArray, yd: NDArray, hold: bool = False,
-                basis: OptimalBasis | None = None) -> TrackingCommand:
+                basis: OptimalBasis | None = None, rate: tuple[float, float] | None = None) -> TrackingCommand:
         """Mean acceleration ``mu_a|x`` (eq. 8, bounded gains) at phase ``t`` for ``(y, yd)``.
 
         With ``hold`` the reference velocity and acceleration are zero (resting at a
-        knot or after the end). ``weights`` are those of ``basis`` (default: the tracker's).
+        knot or after the end). ``weights`` are those of ``basis`` (default: the tracker's);
+        ``rate`` that of the phase (see :meth:`basis_matrices`).
         """
-        phi, phi_d, phi_dd = self.basis_matrices(t, hold, basis)
+        phi, phi_d, phi_dd = self.basis_matrices(t, hold, basis, rate)
         posterior = self.condition(weights, phi, phi_d, y, yd)
         k_bounded, d_bounded = self._bounded(*self._gains(phi, phi_d, phi_dd, posterior.covariance))
         mu = weights.mean

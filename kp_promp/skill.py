@@ -70,6 +70,7 @@ from kp_promp.controller import TrajectoryTracker
 from kp_promp.distribution import Gaussian
 from kp_promp.frames import ComponentActivation, FramedMixture
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
+from kp_promp.phase import PhaseRate, mahalanobis, scale_rows
 from kp_promp.retiming import Plan, RestTiming, retimed_plan
 from kp_promp.robot import JOINT_FRICTION, PandaLimits, PandaModel, READY_CONFIGURATION
 from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
@@ -145,7 +146,11 @@ class ControllerGains:
     ``friction_compensation`` of the nominal Coulomb friction
     (:data:`kp_promp.robot.JOINT_FRICTION`) is fed forward in the direction of the commanded
     joint velocity, smoothed over ``friction_velocity`` (rad/s); less than all of it, as an
-    overcompensated joint chatters.
+    overcompensated joint chatters. Phase slowing (an extension, :mod:`kp_promp.phase`, off
+    by default): with ``phase_slowing_distance`` ``d_0`` > 0 the phase advances at the rate
+    ``1 / (1 + (d / d_0)^2)`` of the Mahalanobis distance ``d`` of the TCP from the reference's
+    distribution, low-passed with ``phase_rate_time_constant`` (s); 0: the phase runs with the
+    clock, as in the paper.
     """
 
     stiffness: float = 400.0
@@ -166,6 +171,8 @@ class ControllerGains:
     start_std: float = 1e-4
     friction_compensation: float = 0.8
     friction_velocity: float = 0.01
+    phase_slowing_distance: float = 0.0
+    phase_rate_time_constant: float = 0.1
 
     @property
     def position_damping(self) -> float:
@@ -320,6 +327,10 @@ class SkillController:
         self._active: PlanUpdate | None = None
         self._mailbox: PlanUpdate | None = None
         self.retimings = 0  # re-timings switched to in this run
+        slowing = self.gains.phase_slowing_distance > 0.0
+        self._phase_rate = PhaseRate(self.gains.phase_slowing_distance, self.gains.phase_rate_time_constant) \
+            if slowing else None
+        self.phase_rate: tuple[float, float] | None = (1.0, 0.0) if slowing else None  # (r, dr/dt) of the last cycle
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -377,7 +388,10 @@ class SkillController:
         active = self._active
         index = active.plan.link_index(self.phase)
         link = active.plan.links[index]
-        state = link.basis.rows_at(self.phase - link.start) @ active.link_weights[index].mean.reshape(-1, 3)
+        rows = link.basis.rows_at(self.phase - link.start)
+        if self.phase_rate is not None:
+            rows = scale_rows(rows, *self.phase_rate)
+        state = rows @ active.link_weights[index].mean.reshape(-1, 3)
         if self._hold:
             state[1:] = 0.0
         return state
@@ -517,14 +531,15 @@ class SkillController:
 
     # -- phase ---------------------------------------------------------------------------------
 
-    def _advance(self, dt: float, knots: NDArray) -> tuple[tuple[GripperEvent, ...], bool]:
-        """Move the phase on by ``dt`` along the key times ``knots``; gripper events, whether to hold."""
+    def _advance(self, dt: float, knots: NDArray, step: float) -> tuple[tuple[GripperEvent, ...], bool]:
+        """Move the phase on by ``step`` along the key times ``knots`` in a cycle of ``dt`` s (the dwell's
+        clock); gripper events, whether to hold."""
         if self._dwell > 0.0:
             self._dwell = max(self._dwell - dt, 0.0)
             if self._dwell == 0.0 and self._closing:  # the gripper has closed: now carry the load
                 self._holding_payload, self._closing = True, False
             return (), True
-        target = min(self.phase + dt, knots[-1])
+        target = min(self.phase + step, knots[-1])
         events = []
         for k in sorted(self.actions):
             if k >= self._next_action and self.phase < knots[k] <= target:
@@ -540,6 +555,22 @@ class SkillController:
             self._holding_payload = event.action == "close" and not self._closing
             self._grasped = event.action == "close"
         return tuple(events), self._dwell > 0.0 or self.phase >= knots[-1]
+
+    def _update_phase_rate(self, active: PlanUpdate, position: NDArray, dt: float) -> tuple[float, float] | None:
+        """The phase rate ``(r, dr/dt)`` for this cycle (:mod:`kp_promp.phase`); None without phase slowing.
+
+        ``d`` is the distance of ``position`` (3,) from the reference's distribution at the
+        phase before this cycle's step, with the expected tracking error ``Sigma_y`` added.
+        """
+        if self._phase_rate is None:
+            return None
+        index = active.plan.link_index(self.phase)
+        link = active.plan.links[index]
+        weights = active.link_weights[index]
+        phi = self.tracker.basis_matrices(self.phase - link.start, basis=link.basis)[0]
+        covariance = phi @ weights.covariance @ phi.T + self.tracker.noise[:3, :3]
+        self.phase_rate = self._phase_rate.update(mahalanobis(position - phi @ weights.mean, covariance), dt)
+        return self.phase_rate
 
     @property
     def done(self) -> bool:
@@ -566,14 +597,15 @@ class SkillController:
         q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
         self._adopt()
         active = self._active
-        events, hold = self._advance(dt, active.plan.key_times)
-        self._hold = hold
         position, rotation, jacobian, bias = self.robot.kinematics(q, dq)
         velocity, omega = jacobian[:3] @ dq, jacobian[3:] @ dq
+        rate = self._update_phase_rate(active, position, dt)
+        events, hold = self._advance(dt, active.plan.key_times, dt if rate is None else rate[0] * dt)
+        self._hold = hold
         index = active.plan.link_index(self.phase)
         link = active.plan.links[index]
         tracking = self.tracker.command(active.link_weights[index], self.phase - link.start, position, velocity,
-                                        hold, link.basis)
+                                        hold, link.basis, rate)
         target = self._orientation_target(active)
         omega_d = angular_velocity_command(quat.from_matrix(rotation), target, self._orientation_gain,
                                            self._orientation_error, self.gains.max_angular_velocity)

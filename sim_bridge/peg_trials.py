@@ -17,7 +17,7 @@ the shove began (recovered: within the run).
 
 Command line (prints the table of the README)::
 
-    python -m sim_bridge.peg_trials [--trials 10] [--seed 0] [--demos DIR] [--json out.json]
+    python -m sim_bridge.peg_trials [--trials 10] [--seed 0] [--demos DIR] [--phase-slowing [D0]] [--json out.json]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -38,12 +38,14 @@ from kp_promp.skill import ControllerGains, SkillController
 from sim_bridge.peg_in_hole import PEG_FRICTION, PEG_MASS, PEG_TEST_SCENARIOS, PegInHoleScene, PegStatus
 from sim_bridge.study.scene import panda_model
 
-__all__ = ["A_MAX", "GAINS", "RECOVERY_MARGIN", "SHOVES_PER_TRIAL", "Shove", "TrialResult", "V_MAX", "demo_paths",
-           "draw_shoves", "format_table", "learn_peg_model", "main", "run_trial", "run_trials"]
+__all__ = ["A_MAX", "GAINS", "PHASE_SLOWING_DISTANCE", "RECOVERY_MARGIN", "SHOVES_PER_TRIAL", "Shove", "TrialResult",
+           "V_MAX", "demo_paths", "draw_shoves", "format_table", "learn_peg_model", "main", "run_trial", "run_trials"]
 
 V_MAX, A_MAX = 0.15, 2.0
 #: The study's controller design with the peg's weight carried (the sim does not compensate it).
 GAINS = ControllerGains(payload_mass=PEG_MASS)
+#: ``d_0`` of the phase slowing (:mod:`kp_promp.phase`) with ``--phase-slowing`` (Mahalanobis distance).
+PHASE_SLOWING_DISTANCE = 1.0
 SHOVES_PER_TRIAL = 2
 FORCE_RANGE = (20.0, 40.0)
 DURATION_RANGE = (0.2, 0.5)
@@ -193,10 +195,10 @@ def _score_shoves(record: TrialResult, shoves: Sequence[Shove], samples: NDArray
 
 
 def run_trials(model: KPModel, scenarios: Sequence[str] | None = None, seed: int = 0,
-               peg_friction: float = PEG_FRICTION) -> list[TrialResult]:
+               peg_friction: float = PEG_FRICTION, gains: ControllerGains = GAINS) -> list[TrialResult]:
     """One trial per scenario (default: the 10 unseen starts), trial k seeded ``seed + k``."""
     names = [s.name for s in PEG_TEST_SCENARIOS] if scenarios is None else list(scenarios)
-    return [run_trial(model, name, seed + k, peg_friction=peg_friction) for k, name in enumerate(names)]
+    return [run_trial(model, name, seed + k, gains=gains, peg_friction=peg_friction) for k, name in enumerate(names)]
 
 
 def format_table(results: Sequence[TrialResult]) -> str:
@@ -229,17 +231,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--demos", type=Path, help="folder of demonstrations (default: the bundled ones)")
     parser.add_argument("--peg-friction", type=float, default=PEG_FRICTION,
                         help=f"sliding friction of the peg on the block (default {PEG_FRICTION}: dry steel)")
+    parser.add_argument("--phase-slowing", type=float, nargs="?", const=PHASE_SLOWING_DISTANCE, default=0.0,
+                        metavar="D0", help="slow the skill's phase off the distribution (kp_promp.phase) with the "
+                                           f"distance scale D0 (default when given: {PHASE_SLOWING_DISTANCE}); "
+                                           "without: the phase runs with the clock")
     parser.add_argument("--json", type=Path, help="write the results as JSON here")
     args = parser.parse_args(argv)
     if not 1 <= args.trials <= len(PEG_TEST_SCENARIOS):
         parser.error(f"--trials: expected 1..{len(PEG_TEST_SCENARIOS)}, got {args.trials}")
+    if not (args.phase_slowing >= 0.0 and np.isfinite(args.phase_slowing)):
+        parser.error(f"--phase-slowing: expected a distance >= 0, got {args.phase_slowing}")
+    gains = replace(GAINS, phase_slowing_distance=args.phase_slowing)
     try:
         model = learn_peg_model(args.demos)
     except ValueError as error:
         print(f"peg_trials: error: {error}", file=sys.stderr)
         return 2
     try:
-        results = run_trials(model, [s.name for s in PEG_TEST_SCENARIOS[:args.trials]], args.seed, args.peg_friction)
+        results = run_trials(model, [s.name for s in PEG_TEST_SCENARIOS[:args.trials]], args.seed, args.peg_friction,
+                             gains)
     except ValueError as error:
         print(f"peg_trials: error: {error}", file=sys.stderr)
         return 2

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,8 @@ from sim_bridge.peg_in_hole import (ABOVE_HOLE, BLOCK_TOP, CHAMFER, HOLE_CENTER,
                                     INSERTION_TOLERANCE, OBSTACLE_CENTER, OBSTACLE_HALF_SIZE, PEG_DEMO_SCENARIOS,
                                     PEG_RADIUS, PEG_TEST_SCENARIOS, PEG_TIP_IN_TCP, PegInHoleScene,
                                     diametral_clearance, make_peg_scenario)
-from sim_bridge.peg_trials import DURATION_RANGE, FORCE_RANGE, demo_paths, draw_shoves, learn_peg_model, run_trial
+from sim_bridge.peg_trials import (DURATION_RANGE, FORCE_RANGE, GAINS, PHASE_SLOWING_DISTANCE, demo_paths, draw_shoves,
+                                   learn_peg_model, run_trial)
 from sim_bridge.sim import PandaScene
 from sim_bridge.tasks import ALL_SCENARIO_NAMES, scene_class, task_of
 
@@ -150,15 +152,22 @@ def test_shoved_reproductions_from_unseen_starts_insert_without_touching_the_obs
     assert all(t is not None for t in result.recovery_time), "and it comes back"
 
 
-def test_the_failure_under_a_shove_while_inserting_is_friction_on_the_block(model):
-    """The table's failure (pegtest10): a shove as the insertion begins leaves the dry peg on the block's top,
-    off the chamfer, pressed down by the descending reference; with these shoves an oiled peg slides in
-    (with seed 100's it does not: README)."""
+def test_a_shove_while_inserting_fails_with_the_clock_phase_and_inserts_with_phase_slowing(model):
+    """The table's failure (pegtest10, seed 9): a shove as the insertion begins leaves the dry peg on the block's
+    top, off the chamfer, pressed down by the reference that descends with the clock (an oiled peg slides in
+    from there, with these shoves). With phase slowing
+    (kp_promp.phase) the reference waits while the arm is off its distribution, and the same shoves insert."""
     dry = run_trial(model, "pegtest10", seed=9)
     assert not dry.inserted and abs(dry.depth) < 0.001
     assert HOLE_RADIUS + CHAMFER < dry.lateral_error < 0.02
-    oiled = run_trial(model, "pegtest10", seed=9, peg_friction=0.15)
+    oiled = run_trial(model, "pegtest10", seed=9, peg_friction=0.15)  # (with seed 100's shoves it does not: README)
     assert oiled.inserted and oiled.obstacle_contacts == 0
+    slowed = run_trial(model, "pegtest10", seed=9, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
+    assert slowed.shoves == dry.shoves
+    assert slowed.success and slowed.inserted and slowed.obstacle_contacts == 0 and slowed.arm_obstacle_contacts == 0
+    assert slowed.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
+    assert slowed.lateral_error < HOLE_RADIUS - PEG_RADIUS + 1e-4
+    assert all(t is not None for t in slowed.recovery_time)
 
 
 def test_the_sim_node_runs_the_peg_scene_and_publishes_its_status(ros, launch):

@@ -75,7 +75,8 @@ is rate-limited from the torque on the wire; a refused start leaves the stop run
 SIGTERM stops the run this way and exits when ``idle``; a second signal cuts the hold short (the
 ramp is always completed; SIGKILL is the way out that leaves the last torque on the arm).
 
-Parameters: :data:`PARAMETER_SPECS`. The gains (``stiffness`` ... ``friction_compensation``),
+Parameters: :data:`PARAMETER_SPECS`. The gains (``stiffness`` ... ``friction_compensation``, and the
+opt-in phase slowing ``phase_slowing_distance``, ``phase_rate_time_constant``: kp_promp.phase),
 ``retiming`` and ``reference_divider`` may be set at run time (gains and ``retiming``: from the
 next ``~/start``; the divider at once); every other parameter is read-only.
 
@@ -180,6 +181,16 @@ PARAMETER_SPECS: dict[str, Spec] = {
                          low=0.0, high=3.0, constraints="the Panda carries at most 3 kg"),
     "friction_compensation": Spec(_GAINS.friction_compensation, "fraction of the nominal joint friction fed forward",
                                   low=0.0, high=1.0),
+    "phase_slowing_distance": Spec(_GAINS.phase_slowing_distance,
+                                   "Mahalanobis distance d_0 of the TCP from the reference's distribution (with "
+                                   "Sigma_y) at which the skill's phase runs at half speed, rate 1 / (1 + (d / "
+                                   "d_0)^2): the reference waits while the arm is pushed off (phase slowing, "
+                                   "kp_promp.phase; an extension); 0: off, the phase runs with the clock as in the "
+                                   "paper; used from the next ~/start", low=0.0, high=100.0),
+    "phase_rate_time_constant": Spec(_GAINS.phase_rate_time_constant,
+                                     "s: low-pass filter of the phase rate (it changes by at most 1/T per s, the "
+                                     "reference's acceleration by at most v / T); used from the next ~/start",
+                                     low=0.001, high=10.0),
     "retiming": Spec(False, "re-time the rest of the motion from the current reference when a new object pose "
                             "moves the remaining key positions (eq. 3's exact limits; kp_promp.retiming); false: "
                             "the offline timing, as in the paper; used from the next ~/start"),
@@ -196,7 +207,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {name: (spec.default, spec.descripti
 #: The parameters of :class:`ControllerGains`, read at each ~/start (``damping`` < 0: critical).
 GAIN_PARAMETERS = ("stiffness", "damping", "tracking_std", "velocity_tracking_std", "orientation_error_std",
                    "orientation_gain", "orientation_damping", "max_angular_velocity", "gripper_dwell", "payload_mass",
-                   "friction_compensation")
+                   "friction_compensation", "phase_slowing_distance", "phase_rate_time_constant")
 #: Parameters that may be set at run time; all others are read-only.
 RUN_TIME_PARAMETERS = (*GAIN_PARAMETERS, "reference_divider", "retiming")
 assert all(PARAMETER_SPECS[name].read_only == (name not in RUN_TIME_PARAMETERS) for name in PARAMETER_SPECS)
