@@ -170,6 +170,15 @@ def test_a_shove_while_inserting_fails_with_the_clock_phase_and_inserts_with_pha
     assert all(t is not None for t in slowed.recovery_time)
 
 
+@pytest.mark.parametrize("scenario, seed", [("pegtest1", 100), ("pegtest9", 108)])
+def test_seed_100s_failures_insert_with_phase_slowing(model, scenario, seed):
+    """The two trials of ``--seed 100`` that fail with the clock's phase (README) insert with phase slowing."""
+    result = run_trial(model, scenario, seed, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
+    assert result.success and result.obstacle_contacts == 0 and result.arm_obstacle_contacts == 0
+    assert result.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
+    assert max(result.max_deviation) > 0.015, "the shoves push the arm off its path"
+
+
 def test_the_sim_node_runs_the_peg_scene_and_publishes_its_status(ros, launch):
     launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=pegtest2")
     statuses = []
