@@ -502,7 +502,7 @@ def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, l
     assert controller.get_parameters(list(PARAMETER_SPECS)) == unchanged
     # gains while running: accepted (integers for doubles), used from the next start
     accepted = controller.set_parameters([("stiffness", 100), ("damping", 15.5), ("payload_mass", 1),
-                                          ("friction_compensation", 0.5)])
+                                          ("friction_compensation", 0.5), ("phase_slowing_distance", 1)])
     assert all(r.successful for r in accepted), accepted
     assert controller.get_parameters(["stiffness", "payload_mass"]) == {"stiffness": 100.0, "payload_mass": 1.0}
     assert controller.call("stop").success
@@ -510,7 +510,7 @@ def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, l
     controller.start()
     second = controller.wait_for("started", 2)["gains"]
     assert second == {**first, "stiffness": 100.0, "damping": 15.5, "payload_mass": 1.0,
-                      "friction_compensation": 0.5}
+                      "friction_compensation": 0.5, "phase_slowing_distance": 1.0}
     # reference_divider at once: a reference per command instead of every tenth
     assert controller.set_parameters([("reference_divider", 1)])[0].successful
     commands, references = len(controller.commands), len(controller.references)
