@@ -130,7 +130,7 @@ def test_a_pushed_skill_waits_continuously_and_recovers(model):
 
 
 def test_with_the_option_off_the_run_is_unchanged(model):
-    """phase_slowing_distance 0 (the default) runs the clock's phase: the same torques as ever."""
+    """With phase_slowing_distance 0 (the default) the time constant alone turns nothing on: the clock's phase."""
     push = (0.3, 0.2, np.array([10.0, 0.0, 0.0]))
     default = pushed_run(model, ControllerGains(), *push, 0.8)
     explicit = pushed_run(model, replace(ControllerGains(), phase_rate_time_constant=0.5), *push, 0.8)
