@@ -31,13 +31,15 @@ from sim_bridge.scenarios import TABLE_TOP, Scenario
 from sim_bridge.sim import PandaScene, SimState
 from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
 
-__all__ = ["CENTRE", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
+__all__ = ["CENTRE", "CONTEXT_NAMES", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
            "PlatePushingScene", "PlateScenario", "add_plate", "make_plate_scenario", "teach", "teaching_plan"]
 
 PLATE_RADIUS = 0.100
 PLATE_HEIGHT = 0.015
 PLATE_MASS = 0.45
 _PLATE_FRICTION = (0.3, 0.005, 0.0001)
+#: The task context's components (:mod:`kp_promp.context`): the plate's x, y in panda_link0.
+CONTEXT_NAMES = ("plate.x", "plate.y")
 #: Where the skill pushes the plate's centre to (x, y in panda_link0, m).
 CENTRE = (0.55, 0.0)
 #: TCP height (m) while pushing: the fingertips, 9 mm below the TCP, at the plate's mid-height.
@@ -181,10 +183,11 @@ class PlatePushingScene(PandaScene):
 def teach(scenario: str | Scenario, seed: int, style: TeachingStyle = PLATE_STYLE) -> tuple[Demonstration, float]:
     """One demonstration for the scenario's plate, and the plate's distance from the centre at its end.
 
-    The demonstration's ``context`` is the plate's x, y when teaching started (no frame).
+    The demonstration's ``context`` is the plate's x, y when teaching started (no frame), named
+    :data:`CONTEXT_NAMES` so that the controller reads the same components from ``/plate/pose``.
     """
     scene = PlatePushingScene(scenario, seed=seed)
     start = scene.plate_position()
     result = teach_in_scene(scene, HandTeacher(teaching_plan(start), style, seed=seed))
-    demonstration = replace(result.demonstration(), frames={}, context=start)
+    demonstration = replace(result.demonstration(), frames={}, context=start, context_names=CONTEXT_NAMES)
     return demonstration, float(np.linalg.norm(scene.plate_position() - CENTRE))
