@@ -38,6 +38,11 @@ pub ``sim/plate_pushing/status`` std_msgs/String, in a plate-pushing scenario (`
                         ``stamp``, ``plate`` (x, y), ``distance`` (m from the centre), ``dragged``;
 pub ``plate/pose``      geometry_msgs/PoseStamped in ``panda_link0``: the plate's true pose (its x, y
                         are the task's context), both at ``ground_truth_rate``.
+sub ``sim/plate_pushing/drag`` geometry_msgs/PointStamped: a hand drags the plate towards the point's
+                        x, y (``frame_id`` ``panda_link0`` or empty) for ``DRAG_DURATION`` (2 s) of
+                        sim time (:meth:`sim_bridge.plate_pushing.PlatePushingScene.drag`; a new one
+                        replaces it). Refused (throttled warning) outside a plate-pushing scenario, in
+                        another frame, non-finite or more than 0.3 m from the table's centre.
 srv ``gripper/command`` std_srvs/SetBool: true = grasp (close with the force limit), false =
                         open. Answers at once; the fingers move over the following periods.
 srv ``~/reset``         std_srvs/Trigger: back to the ``scenario``, ``seed`` and ``camera_*``
@@ -105,7 +110,7 @@ from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
 from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -120,6 +125,7 @@ from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from kp_promp.ros.common import ThrottledLog, run_node
 from kp_promp.ros.parameters import Spec, declare_parameters
 from sim_bridge.camera import CameraConfig
+from sim_bridge.plate_pushing import DRAG_DURATION, PlatePushingScene
 from sim_bridge.sim import Divergence, PandaScene, SimState
 from sim_bridge.tasks import ALL_SCENARIO_NAMES, TASKS, scene_class
 
@@ -252,6 +258,7 @@ class SimBridgeNode(Node):
         self._divergences = 0  # of the scene's, reported so far
         self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command, _RELIABLE)
         self.create_subscription(WrenchStamped, "sim/hand_wrench", self._on_wrench, _RELIABLE)
+        self.create_subscription(PointStamped, "sim/plate_pushing/drag", self._on_plate_drag, _RELIABLE)
         self.create_service(SetBool, "gripper/command", self._on_gripper)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._recorder_clients = ({service: self.create_client(Trigger, f"{self._settings['recorder']}/{service}")
@@ -368,6 +375,21 @@ class SimBridgeNode(Node):
             self._inputs.wrench_expiry = self.scene.time + self._settings["hand_wrench_hold"]
             self._inputs.wrench_active = True
             self._inputs.last_wrench_wall = time.monotonic()
+
+    def _on_plate_drag(self, message: PointStamped) -> None:
+        target = (message.point.x, message.point.y)
+        with self._lock:
+            try:
+                if not isinstance(self.scene, PlatePushingScene):
+                    raise ValueError(f"scenario: {self.scene.scenario.name!r} has no plate")
+                if message.header.frame_id not in ("", BASE_FRAME):
+                    raise ValueError(f"frame: {message.header.frame_id!r}, expected {BASE_FRAME!r}")
+                self.scene.drag(target, self.scene.time + DRAG_DURATION)
+            except ValueError as error:
+                self._refusals.warn(f"plate drag {str(error).partition(':')[0]}",
+                                    f"rejected plate drag: {error}; not applied")
+                return
+        self.get_logger().info(f"dragging the plate towards ({target[0]:.3f}, {target[1]:.3f}) for {DRAG_DURATION:g} s")
 
     def _on_gripper(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         with self._lock:

@@ -10,9 +10,10 @@ The skill (:func:`teaching_plan`) pushes the plate from its right (it is displac
 ``-y``) to :data:`CENTRE`, the middle of the robot's workspace on the table: above a point
 behind the plate, down behind it, push (the closed fingers' front along the push), retract up.
 Above and behind the plate are stops (``insert_here`` twice), so that the descent and the push
-are straight rest-to-rest segments. Scenarios ``plate1``..``plate8`` are the demonstrations'
+are straight rest-to-rest segments. Scenarios ``plate1``..``plate12`` are the demonstrations'
 plate positions. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate elsewhere by a
-force on it, as a hand pulling it away.
+force on it, as a hand pulling it away; the sim node asks for one on ``sim/plate_pushing/drag``
+(:mod:`sim_bridge.node`), for :data:`DRAG_DURATION` s.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from sim_bridge.scenarios import TABLE_TOP, Scenario
 from sim_bridge.sim import PandaScene, SimState
 from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
 
-__all__ = ["CENTRE", "CONTEXT_NAMES", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
+__all__ = ["CENTRE", "CONTEXT_NAMES", "DRAG_DURATION", "MAX_DRAG_REACH", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS",
+           "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
            "PlatePushingScene", "PlateScenario", "add_plate", "make_plate_scenario", "teach", "teaching_plan"]
 
 PLATE_RADIUS = 0.100
@@ -47,6 +49,10 @@ _PUSH_HEIGHT = TABLE_TOP + 0.016
 _ABOVE = 0.10
 #: Closed fingers' front: half their depth along the push (m).
 _FINGER_FRONT = 0.012
+#: Sim time (s) a drag asked for on the sim node's ``sim/plate_pushing/drag`` lasts.
+DRAG_DURATION = 2.0
+#: Farthest (m) from :data:`CENTRE` a drag may pull the plate to: it stays on the table, in reach.
+MAX_DRAG_REACH = 0.30
 _PARKED_DRILL = Pose.from_xyz_yaw(0.85, 0.72, TABLE_TOP, np.pi)
 PLATE_STYLE = TeachingStyle(speed=0.10, placement_noise=0.002, orientation_noise=0.01, settle_tolerance=0.0015,
                             rotational_stiffness=60.0, rotational_damping=3.0, max_torque=6.0)
@@ -92,8 +98,11 @@ class PlateScenario(Scenario):
     plate: tuple[float, float] = CENTRE
 
 
+#: The demonstrations' plate positions: eight 12-21 cm from the centre and four 4-8 cm from it, so that
+#: the context the live skill goes through while it pushes (the plate nearing the centre) is taught too
+#: (eq. 5 is linear in the context: without the near ones the push's end was extrapolated 2-3 cm long).
 _DEMO_PLATES = ((0.50, -0.12), (0.55, -0.13), (0.60, -0.12), (0.50, -0.20), (0.55, -0.21), (0.60, -0.20),
-                (0.52, -0.16), (0.58, -0.17))
+                (0.52, -0.16), (0.58, -0.17), (0.53, -0.06), (0.57, -0.06), (0.55, -0.08), (0.55, -0.04))
 _PRESETS = {f"plate{k + 1}": PlateScenario(f"plate{k + 1}", _PARKED_DRILL, READY_CONFIGURATION.copy(), "T1", None,
                                            f"plate pushing, demonstration plate position {k + 1}", plate=xy)
             for k, xy in enumerate(_DEMO_PLATES)}
@@ -154,8 +163,18 @@ class PlatePushingScene(PandaScene):
 
     def drag(self, target, until: float, stiffness: float = 60.0, max_force: float = 8.0) -> None:
         """Drag the plate towards ``target`` (2,) until sim time ``until``: a force at its centre of
-        ``stiffness`` N/m times the distance minus damping, at most ``max_force`` N."""
-        self._drag = (np.asarray(target, dtype=float), float(until), stiffness, max_force)
+        ``stiffness`` N/m times the distance minus damping, at most ``max_force`` N.
+
+        Raises ValueError (nothing changed) for a target that is not 2 finite values or is farther
+        than :data:`MAX_DRAG_REACH` from :data:`CENTRE`.
+        """
+        target = np.asarray(target, dtype=float)
+        if target.shape != (2,) or not np.all(np.isfinite(target)):
+            raise ValueError(f"drag target: must be 2 finite values (x, y), got {target.tolist()}")
+        if np.linalg.norm(target - CENTRE) > MAX_DRAG_REACH:
+            raise ValueError(f"drag reach: the target ({target[0]:.3f}, {target[1]:.3f}) is more than "
+                             f"{MAX_DRAG_REACH:g} m from the centre {CENTRE}")
+        self._drag = (target, float(until), stiffness, max_force)
 
     def step(self, torque=None) -> SimState:
         force = np.zeros(6)
