@@ -1,42 +1,69 @@
-"""Plate pushing with a live context: the skill restarted after each disturbance, conditioned on the plate.
+"""Plate pushing with a live context: the skill repeats, conditioned on the plate as a camera sees it.
 
 A session runs in a :class:`~sim_bridge.plate_pushing.PlatePushingScene` lockstep at 1 kHz without
 ROS, with the model learned from the bundled demonstrations (``kp_promp/data/plate_pushing``, context
-= the plate's x, y): :data:`DISTURBANCES` times a scripted disturbance drags the plate to a point drawn
-(seeded) in the area the demonstrations covered, then the skill starts from where the arm is with the
-plate's current x, y as its context (eq. 5), pushes and retracts. Recovered: the plate's centre ends
-within :data:`SUCCESS_RADIUS` of :data:`~sim_bridge.plate_pushing.CENTRE` within the skill's run.
+= the plate's x, y). The plate is seen as a camera would give it (:class:`PlateCamera`: 30 Hz, 2 mm
+noise per axis, 40 ms latency, the defaults of :class:`~sim_bridge.camera.CameraConfig`) and every
+measurement is fed to :meth:`~kp_promp.skill.SkillController.set_context` during the motion (eq. 5),
+as ``kp_controller`` does with ``/plate/pose``. Repeat mode: when the skill is done it starts again
+from where the arm is with the latest measurement as its context.
+
+Meanwhile :data:`DISTURBANCES` scripted disturbances move the plate (:meth:`PlatePushingScene.drag`,
+a force of at most 8 N for :data:`DRAG_TIME`), in pairs: a drag, once the plate has rested inside
+the radius for :data:`QUIET` s (the skill is then in any phase of a repeat), to a point drawn (seeded)
+in the area of the far demonstrations; then a nudge :data:`NUDGE` along x (across the push, which
+goes towards +y; alternating sides per pair) :data:`NUDGE_AT` into the push that brings the plate
+back (the plate still outside twice the radius), so that the key positions must follow the plate
+mid-push. Disturbance ``k``
+is recovered when the plate's centre comes to rest (:data:`QUIET` s) within :data:`SUCCESS_RADIUS`
+of :data:`~sim_bridge.plate_pushing.CENTRE`, at most :data:`RECOVERY_TIME` after the end of its
+drag; a drag's recovery includes the nudge that interrupts it (both end when the plate rests there).
 
 Command line (prints the table of the README)::
 
-    python -m sim_bridge.plate_trials [--seed 0] [--disturbances 4]
+    python -m sim_bridge.plate_trials [--seed 0] [--disturbances 6]
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, learn
 from kp_promp.skill import ControllerGains, SkillController
+from sim_bridge.camera import CameraConfig
 from sim_bridge.plate_pushing import CENTRE, PlatePushingScene
 from sim_bridge.study.scene import panda_model
 
-__all__ = ["DISTURBANCES", "Recovery", "SUCCESS_RADIUS", "learn_plate_model", "main", "run_session"]
+__all__ = ["DISTURBANCES", "PlateCamera", "Recovery", "SUCCESS_RADIUS", "learn_plate_model", "main",
+           "run_session"]
 
 V_MAX, A_MAX = 0.15, 2.0
-DISTURBANCES = 4
+DISTURBANCES = 6
 SUCCESS_RADIUS = 0.03
-#: Where the disturbance drags the plate to: x range, y range (m), the demonstrations' area.
+#: Where the drags pull the plate to: x range, y range (m), the demonstrations' area.
 DRAG_AREA = ((0.50, 0.60), (-0.21, -0.12))
 DRAG_TIME = 2.0
-SETTLE = 0.5
+#: Sideways displacement (m) a mid-push nudge pulls the plate by, across the push.
+NUDGE = 0.04
+#: How far into the push segment (fraction of its duration) a nudge begins: the fingers, 3 cm behind the
+#: plate at the push's start, have not reached it yet.
+NUDGE_AT = 0.05
+#: Sim time (s) a drag waits for after the previous disturbance was recovered (the plate at rest).
+QUIET = 1.0
+#: Longest recovery (s from the end of the drag) that counts, and the window of the last disturbance.
+RECOVERY_TIME = 30.0
+WINDOW = RECOVERY_TIME + DRAG_TIME
+#: Index of the knot that ends the push (the key position "pushed" of the teaching plan).
+PUSHED_KEY = 5
 
 
 def learn_plate_model(folder: str | Path | None = None) -> KPModel:
@@ -49,96 +76,212 @@ def learn_plate_model(folder: str | Path | None = None) -> KPModel:
     return learn(load_demonstrations(paths), V_MAX, A_MAX)
 
 
+class PlateCamera:
+    """The plate's x, y as a camera gives them: captured at ``config.rate``, Gaussian noise of
+    ``config.position_noise`` per axis, delivered ``config.latency`` later (no drop-outs)."""
+
+    def __init__(self, config: CameraConfig, rng: np.random.Generator):
+        self.config, self._rng = config, rng
+        self._next_capture = 0.0
+        self._pending: deque[tuple[float, NDArray]] = deque()
+
+    def update(self, time: float, plate: NDArray) -> list[NDArray]:
+        """Capture if due at sim ``time`` (plate (2,) the true x, y); the measurements (2,) delivered now."""
+        if time >= self._next_capture:
+            self._next_capture += 1.0 / self.config.rate
+            noise = self._rng.normal(0.0, self.config.position_noise, 2)
+            self._pending.append((time + self.config.latency, plate + noise))
+        delivered = []
+        while self._pending and self._pending[0][0] <= time:
+            delivered.append(self._pending.popleft()[1])
+        return delivered
+
+
 @dataclass(frozen=True)
 class Recovery:
-    """One disturbance and the skill's push after it (m, s)."""
+    """One disturbance and how the plate ended (m, s).
 
+    ``during`` is what the skill was doing when it began, ``displaced`` how far it moved the plate and
+    ``key_shift`` how far the fused key position where the push begins (behind the plate) moved
+    meanwhile (x, y): with the context live it follows the plate.
+    """
+
+    kind: str
+    during: str
     dragged_to: tuple[float, float]
-    context: tuple[float, float]
+    displaced: float
+    key_shift: float
+    plate_after: tuple[float, float]
     final_distance: float
-    duration: float
+    recovery_time: float | None
+    runs: int
     reason: str = ""
 
     @property
     def recovered(self) -> bool:
-        return not self.reason and self.final_distance <= SUCCESS_RADIUS
+        return (not self.reason and self.final_distance <= SUCCESS_RADIUS and self.recovery_time is not None
+                and self.recovery_time <= RECOVERY_TIME)
 
 
-class _ObservedScene(PlatePushingScene):
-    """The scene calling ``observe`` (if set) after each step."""
+class _Session:
+    """The repeated skill, the camera and the disturbance script in one scene (see the module docstring)."""
 
-    observe: Callable[[PlatePushingScene], None] | None = None
+    def __init__(self, model: KPModel, seed: int, observe: Callable[[PlatePushingScene], None] | None):
+        self.rng = np.random.default_rng(seed)
+        self.scene = PlatePushingScene("plate2", seed=seed)
+        self.scene.set_plate(CENTRE)
+        self.observe = observe
+        self.camera = PlateCamera(CameraConfig(), np.random.default_rng(seed + 1000))
+        self.controller = SkillController(model, ControllerGains(), robot=panda_model(),
+                                          dt=self.scene.control_period)
+        self.seen: NDArray | None = None
+        self.running, self.runs = False, 0
+        self.state = self.scene.state()
 
-    def step(self, torque=None):
-        state = super().step(torque)
+    def segment(self) -> str:
+        """What the skill is doing now: approach, push or retract (idle before the first run)."""
+        if not self.running:
+            return "idle"
+        keys = self.controller.plan.key_times
+        if self.controller.phase < keys[PUSHED_KEY - 1]:
+            return "approach"
+        return "push" if self.controller.phase < keys[PUSHED_KEY] else "retract"
+
+    def push_fraction(self) -> float:
+        """How far into the push segment the phase is (0..1; outside it, clipped)."""
+        keys = self.controller.plan.key_times
+        begin, end = keys[PUSHED_KEY - 1], keys[PUSHED_KEY]
+        return float(np.clip((self.controller.phase - begin) / (end - begin), 0.0, 1.0))
+
+    def step(self) -> str:
+        """One cycle: camera, context, (re)start, control, physics; an error message or ''."""
+        scene, controller = self.scene, self.controller
+        for measurement in self.camera.update(scene.time, scene.plate_position()):
+            self.seen = measurement
+            if self.running:
+                controller.set_context(measurement)
+        if self.seen is not None and (not self.running or controller.done):
+            for event in controller.start(self.state.position[:7], self.state.velocity[:7], {}, context=self.seen):
+                scene.gripper(event.action == "close")
+            self.running, self.runs = True, self.runs + 1
+        torque = None
+        if self.running:
+            result = controller.step(self.state.position[:7], self.state.velocity[:7], scene.control_period,
+                                     scene.gripper_width)
+            if result.torque is None:
+                return f"controller refused: {result.reason}"
+            torque = result.torque
+        self.state = scene.step(torque)
         if self.observe is not None:
-            self.observe(self)
-        return state
+            self.observe(scene)
+        return ""
+
+    def push_start(self) -> NDArray:
+        """The fused key position where the push begins (x, y) (2,)."""
+        keys = self.controller.weights.mean[:3 * self.controller.model.n_key_positions].reshape(-1, 3)
+        return keys[PUSHED_KEY - 1, :2].copy()
+
+    def distance(self) -> float:
+        return float(np.linalg.norm(self.scene.plate_position() - CENTRE))
 
 
-def _run_skill(scene: PlatePushingScene, controller: SkillController, model: KPModel) -> tuple[float, str]:
-    """Run the skill from the current state with the plate's position as context; (duration, reason)."""
-    state = scene.state()
-    started = scene.time
-    context = scene.plate_position()
-    for event in controller.start(state.position[:7], state.velocity[:7], {}, context=context):
-        scene.gripper(event.action == "close")
-    limit = started + model.basis.duration + 10.0
-    while scene.time < limit:
-        result = controller.step(state.position[:7], state.velocity[:7], scene.control_period, scene.gripper_width)
-        if result.torque is None:
-            return scene.time - started, f"controller refused: {result.reason}"
-        state = scene.step(result.torque)
-        if result.done:
-            return scene.time - started, ""
-    return scene.time - started, "not done"
+def _window(session: _Session, until: Callable[[], bool], limit: float) -> tuple[float | None, str]:
+    """Run until ``until()`` or sim time ``limit``; (time the plate last entered the radius, error)."""
+    entered = None
+    while session.scene.time < limit and not until():
+        reason = session.step()
+        if reason:
+            return entered, reason
+        inside = session.distance() <= SUCCESS_RADIUS
+        entered = (entered if entered is not None else session.scene.time) if inside else None
+    return entered, ""
 
 
-def _hold(scene: PlatePushingScene, controller: SkillController, seconds: float) -> None:
-    """Keep commanding the skill's last key position (it holds there) for ``seconds``."""
-    state = scene.state()
-    for _ in range(int(round(seconds / scene.control_period))):
-        result = controller.step(state.position[:7], state.velocity[:7], scene.control_period, scene.gripper_width)
-        state = scene.step(result.torque)
+def _resting_inside(session: _Session) -> Callable[[], bool]:
+    """Whether the plate has been inside the radius for :data:`QUIET` s (a disturbance recovered)."""
+    quiet_since = [session.scene.time]
+
+    def resting() -> bool:
+        if session.distance() > SUCCESS_RADIUS:
+            quiet_since[0] = session.scene.time
+        return session.scene.time - quiet_since[0] >= QUIET
+    return resting
+
+
+def _pushing_back(session: _Session) -> bool:
+    """Whether the skill is :data:`NUDGE_AT` into a push with the plate still outside twice the radius."""
+    return (session.segment() == "push" and session.push_fraction() >= NUDGE_AT
+            and session.distance() > 2 * SUCCESS_RADIUS)
+
+
+@dataclass(frozen=True)
+class _Disturbed:
+    """What a disturbance did: see :class:`Recovery`; ``end`` is the drag's end (sim s)."""
+
+    kind: str
+    during: str
+    target: tuple[float, float]
+    displaced: float
+    key_shift: float
+    plate_after: tuple[float, float]
+    end: float
+    reason: str
+
+
+def _disturb(session: _Session, kind: str, target: NDArray) -> _Disturbed:
+    """Drag the plate towards ``target`` for :data:`DRAG_TIME`."""
+    scene = session.scene
+    during, before, key_before = session.segment(), scene.plate_position(), session.push_start()
+    end = scene.time + DRAG_TIME
+    scene.drag(target, end)
+    _, reason = _window(session, lambda: False, end)
+    after = scene.plate_position()
+    return _Disturbed(kind, during, (float(target[0]), float(target[1])), float(np.linalg.norm(after - before)),
+                      float(np.linalg.norm(session.push_start() - key_before)), (float(after[0]), float(after[1])),
+                      end, reason)
 
 
 def run_session(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
                 observe: Callable[[PlatePushingScene], None] | None = None) -> list[Recovery]:
-    """One session: the skill pushes the plate back after each of ``disturbances`` drags.
+    """One session of ``disturbances`` disturbances (see the module docstring); one :class:`Recovery` each.
 
     ``observe`` is called with the scene after every step (e.g. to render it).
     """
-    rng = np.random.default_rng(seed)
-    scene = _ObservedScene("plate2", seed=seed)
-    scene.observe = observe
-    scene.set_plate(CENTRE)
-    controller = SkillController(model, ControllerGains(), robot=panda_model(), dt=scene.control_period)
-    recoveries = []
-    for k in range(disturbances):
-        target = tuple(float(rng.uniform(*axis)) for axis in DRAG_AREA)
-        scene.drag(target, scene.time + DRAG_TIME)
-        if k == 0:
-            for _ in range(int(round((DRAG_TIME + SETTLE) / scene.control_period))):
-                scene.step()
-        else:
-            _hold(scene, controller, DRAG_TIME + SETTLE)
-        context = tuple(scene.plate_position().tolist())
-        duration, reason = _run_skill(scene, controller, model)
-        _hold(scene, controller, SETTLE)
-        distance = float(np.linalg.norm(scene.plate_position() - CENTRE))
-        recoveries.append(Recovery(target, context, distance, duration, reason))
+    session = _Session(model, seed, observe)
+    scene = session.scene
+    _window(session, lambda: session.running, 1.0)  # the first measurement starts the skill
+    recoveries: list[Recovery] = []
+    while len(recoveries) < disturbances:
+        _window(session, _resting_inside(session), scene.time + WINDOW)
+        pending = [_disturb(session, "drag", np.array([session.rng.uniform(*axis) for axis in DRAG_AREA]))]
+        if len(recoveries) + 1 < disturbances and not pending[0].reason:
+            _window(session, lambda: _pushing_back(session), scene.time + WINDOW)
+            side = 1.0 if len(recoveries) % 4 == 0 else -1.0
+            pending.append(_disturb(session, "nudge", scene.plate_position() + [side * NUDGE, 0.0]))
+        reason = next((d.reason for d in pending if d.reason), "")
+        entered = None
+        if not reason:  # both end when the plate rests inside the radius
+            entered, reason = _window(session, _resting_inside(session), pending[0].end + WINDOW)
+        for d in pending:
+            recoveries.append(Recovery(d.kind, d.during, d.target, d.displaced, d.key_shift, d.plate_after,
+                                       session.distance(), None if entered is None else max(entered - d.end, 0.0),
+                                       session.runs, reason))
+        if reason:
+            break
     return recoveries
 
 
 def format_table(recoveries: Sequence[Recovery]) -> str:
-    lines = ["| disturbance | dragged to (x, y) m | context at the start (x, y) m | plate's final distance mm "
-             "| skill's run s | recovered |", "|---|---|---|---|---|---|"]
+    lines = ["| # | disturbance | skill was | plate moved mm | push-start key moved mm | plate after it (x, y) m "
+             "| final distance mm | recovered after s | recovered |", "|---|---|---|---|---|---|---|---|---|"]
     for k, r in enumerate(recoveries):
-        lines.append(f"| {k + 1} | {r.dragged_to[0]:.3f}, {r.dragged_to[1]:.3f} | {r.context[0]:.3f}, "
-                     f"{r.context[1]:.3f} | {1e3 * r.final_distance:.0f} | {r.duration:.1f} | "
-                     f"{'yes' if r.recovered else 'no ' + r.reason} |")
+        time = "-" if r.recovery_time is None else f"{r.recovery_time:.1f}"
+        lines.append(f"| {k + 1} | {r.kind} | {r.during} | {1e3 * r.displaced:.0f} | {1e3 * r.key_shift:.0f} | "
+                     f"{r.plate_after[0]:.3f}, {r.plate_after[1]:.3f} | "
+                     f"{1e3 * r.final_distance:.0f} | {time} | {'yes' if r.recovered else 'no ' + r.reason} |")
     lines += ["", f"{sum(r.recovered for r in recoveries)} of {len(recoveries)} disturbances recovered "
-              f"(plate within {1e3 * SUCCESS_RADIUS:.0f} mm of the centre)."]
+              f"(plate within {1e3 * SUCCESS_RADIUS:.0f} mm of the centre, within {RECOVERY_TIME:.0f} s of the "
+              f"drag's end); {recoveries[-1].runs if recoveries else 0} runs of the skill."]
     return "\n".join(lines)
 
 

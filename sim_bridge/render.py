@@ -222,7 +222,7 @@ def render_peg(path: Path, width: int = 480, height: int = 320, fps: float = 10.
 
 
 def render_plate(path: Path, width: int = 400, height: int = 270, fps: float = 5.0) -> Path:
-    """A plate-pushing session of the README (seed 1, two drags), rendered as it runs."""
+    """A plate-pushing session of the README (seed 0: a drag, then a nudge mid-push), rendered as it runs."""
     from sim_bridge.plate_trials import learn_plate_model, run_session  # the learned skill: only for this picture
     recorder = None
     with contextlib.ExitStack() as stack:
@@ -233,7 +233,7 @@ def render_plate(path: Path, width: int = 400, height: int = 270, fps: float = 5
                                          fps)
             recorder.capture()
 
-        run_session(learn_plate_model(), seed=1, disturbances=2, observe=capture)
+        run_session(learn_plate_model(), seed=0, disturbances=2, observe=capture)
     return save_gif(recorder.frames, path, fps)
 
 

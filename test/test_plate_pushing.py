@@ -5,14 +5,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PointStamped, PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from kp_promp.demonstration import load_demonstrations
+from kp_promp.ros.common import LATCHED
+from kp_promp.skill import SkillController
 from sim_bridge.lockstep import LockstepDriver
 from sim_bridge.plate_pushing import CENTRE, PLATE_MASS, PLATE_RADIUS, PlatePushingScene, teaching_plan
-from sim_bridge.plate_trials import learn_plate_model, run_session
+from sim_bridge.plate_trials import SUCCESS_RADIUS, learn_plate_model, run_session
 from sim_bridge.tasks import scene_class
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -44,7 +48,7 @@ def test_the_plate_slides_under_a_drag_and_rests_without_one():
 def test_demonstrations_carry_the_plate_as_context_and_the_keys_follow_it(model):
     folder = Path(__file__).parents[1] / "kp_promp" / "data" / "plate_pushing"
     demos = load_demonstrations(sorted(folder.glob("*.json")))
-    assert len(demos) == 8
+    assert len(demos) == 12
     for demo in demos:
         assert demo.frames == {} and demo.context.shape == (2,)
         behind = demo.key_positions[3]
@@ -61,13 +65,16 @@ def test_demonstrations_carry_the_plate_as_context_and_the_keys_follow_it(model)
         assert np.linalg.norm(plate_end - CENTRE) < 0.015
 
 
-def test_the_skill_pushes_the_dragged_plate_back_with_the_context(model):
-    recoveries = run_session(model, seed=0, disturbances=2)
-    for recovery in recoveries:
-        assert recovery.reason == ""
-        offset = np.linalg.norm(np.array(recovery.context) - CENTRE)
-        assert recovery.final_distance < min(0.04, offset / 3), recovery
-    assert recoveries[0].recovered
+def test_the_repeating_skill_recovers_a_drag_and_a_nudge_mid_push_with_the_live_context(model):
+    drag, nudge = run_session(model, seed=0, disturbances=2)
+    assert (drag.kind, nudge.kind, nudge.during) == ("drag", "nudge", "push")
+    for recovery in (drag, nudge):
+        assert recovery.reason == "" and recovery.displaced > 0.04, recovery  # the plate left the radius
+        assert recovery.recovered and recovery.final_distance <= SUCCESS_RADIUS, recovery
+    # mid-push, within the same run (no restart in the nudge's 2 s: the push had more left), the key
+    # position where the push begins followed the plate through the camera's context; ignoring the
+    # context it would not move at all
+    assert nudge.key_shift > 0.5 * nudge.displaced, nudge
 
 
 def test_the_sim_node_publishes_the_plate_pose_and_status(ros, launch):
@@ -84,3 +91,75 @@ def test_the_sim_node_publishes_the_plate_pose_and_status(ros, launch):
     assert pose.header.frame_id == "panda_link0"
     assert (pose.pose.position.x, pose.pose.position.y) == pytest.approx((0.55, -0.21), abs=1e-3)
     assert statuses[-1]["distance"] == pytest.approx(0.21, abs=1e-3) and statuses[-1]["dragged"] is False
+
+
+def test_the_controller_follows_the_plate_the_sim_drags(ros, launch, model):
+    """sim_bridge (plate scenario) and kp_controller (frames:=[plate]) as processes: the plate dragged
+    through ``sim/plate_pushing/drag`` moves the controller's reference within a few cycles."""
+    sim = launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=plate5")
+    controller = launch("kp_controller", "--ros-args", "-p", "frames:=[plate]", "-p", "pose_filter_time_constant:=0.0",
+                        "-p", "reference_divider:=1", "-p", "joint_state_timeout:=2.0")
+    references, events, plates, states = [], [], [], {}
+    ros.node.create_subscription(PoseStamped, "/kp_controller/reference", references.append, RELIABLE)
+    ros.node.create_subscription(String, "/kp_controller/events", lambda m: events.append(json.loads(m.data)), RELIABLE)
+    ros.node.create_subscription(PoseStamped, "/plate/pose", plates.append, RELIABLE)
+
+    def keep_state(message):  # by stamp: the controller's start state is the one its "started" event names
+        stamp = round(message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec, 6)
+        states.setdefault(stamp, (np.array(message.position[:7]), np.array(message.velocity[:7])))
+    ros.node.create_subscription(JointState, "/joint_states", keep_state, RELIABLE)
+    ros.node.create_publisher(String, "/kp_learner/model", LATCHED).publish(String(data=model.to_json()))
+    drag = ros.node.create_publisher(PointStamped, "/sim/plate_pushing/drag", RELIABLE)
+    driver = LockstepDriver(ros.node)  # a few periods of sim time: the sim publishes the plate's pose
+    driver.wait_for_sim(ros.executor)
+    driver.run(ros.executor, steps=100)
+    assert ros.spin_until(lambda: plates and "model received" in controller.output(), 30), controller.output()
+    assert ros.spin_until(lambda: ros.call(Trigger, "/kp_controller/start").success, 20), controller.output()
+    started = next(e for e in events if e["event"] == "started")
+    s0 = np.array(started["context"])
+    np.testing.assert_allclose(s0, [0.55, -0.21], atol=1e-3)
+    assert ros.spin_until(lambda: len(references) >= 200, 60), controller.output()
+    assert ros.spin_until(lambda: drag.get_subscription_count() > 0, 10)
+    for frame, x, problem in (("world", 0.50, "frame: 'world'"), ("", float("nan"), "2 finite values"),
+                              ("", 1.50, "more than 0.3 m from the centre")):
+        bad = PointStamped()
+        bad.header.frame_id, bad.point.x, bad.point.y = frame, x, -0.12
+        drag.publish(bad)
+        assert ros.spin_until(lambda: problem in sim.output(), 20), sim.output()  # refused, nothing applied
+    point = PointStamped()
+    point.header.frame_id, point.point.x, point.point.y = "panda_link0", 0.50, -0.12
+    drag.publish(point)
+    assert ros.spin_until(lambda: np.hypot(plates[-1].pose.position.x - s0[0], plates[-1].pose.position.y - s0[1])
+                          > 0.02, 60), sim.output()
+    assert ros.spin_until(lambda: len(references) >= 200 + 1500, 60)  # a while dragged
+    ros.call(Trigger, "/kp_controller/stop")
+    assert "dragging the plate towards (0.500, -0.120)" in sim.output()
+
+    # the reference is the model's mean for the start context s0 (eq. 5, conditioned on the start state
+    # as the node does it) until the plate moves, then departs from it: the key positions follow the plate
+    t0 = started["stamp"]
+    skill = SkillController(model)
+    skill.start(*states[round(t0, 6)], {}, s0)
+    planned = skill.weights.mean
+
+    def stamp(message):
+        return message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
+
+    def moved_by(distance):  # stamp of the first plate pose after the start this far from s0
+        return min(stamp(p) for p in plates
+                   if stamp(p) > t0 and np.hypot(p.pose.position.x - s0[0], p.pose.position.y - s0[1]) > distance)
+
+    errors = []
+    for message in references:
+        rows = model.basis.expand(model.basis.rows(np.array([0.001 + stamp(message) - t0])))[0]
+        position = message.pose.position
+        reference = np.array([position.x, position.y, position.z])
+        errors.append((stamp(message), np.linalg.norm(reference - rows @ planned)))
+    before = [error for t, error in errors if t < moved_by(1e-5)]
+    assert len(before) > 100 and max(before) < 1e-6, max(before)
+    departed = next(t for t, error in errors if error > 1e-6)
+    # within 10 cycles of the first pose with the plate a millimetre off (a smaller move shifts the
+    # reference near the conditioned start by less than the tolerance)
+    assert moved_by(1e-5) <= departed <= moved_by(1e-3) + 0.010, (moved_by(1e-5), moved_by(1e-3), departed)
+    assert max(error for _, error in errors) > 0.01  # the plate moved by cm, and the reference with it
+    assert controller.alive() and sim.alive()

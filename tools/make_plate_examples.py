@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate the bundled plate-pushing demonstrations ``kp_promp/data/plate_pushing/demo_00N.json``.
 
-Eight demonstrations for the plate positions ``plate1``..``plate8`` of :mod:`sim_bridge.plate_pushing`,
+Twelve demonstrations for the plate positions ``plate1``..``plate12`` of :mod:`sim_bridge.plate_pushing`,
 taught by the scripted teacher through the MuJoCo physics without ROS
 (:func:`sim_bridge.plate_pushing.teach`), seeded; each stores the plate's x, y as its context. Each
 must leave the plate within 3 cm of the centre, or the script stops.
