@@ -9,7 +9,8 @@ pub ``joint_states``    sensor_msgs/JointState, panda_joint1..7 and the two fing
 pub ``drill/pose``      geometry_msgs/PoseStamped in ``panda_link0``: the wrist camera's drill
                         estimate (30 Hz, noise, latency, drop-outs, optional field of view),
                         stamped with its capture time.
-pub ``/clock``          rosgraph_msgs/Clock, sim time, once per control period.
+pub ``/clock``          rosgraph_msgs/Clock, sim time, once per control period, before the joint
+                        state of that time.
 sub ``effort_controller/commands``  std_msgs/Float64MultiArray, 7 arm torques (Nm), gravity
                         excluded. Wrong length or non-finite values: rejected, logged (throttled),
                         never applied. Torques are saturated at the Panda's limits.
@@ -43,7 +44,17 @@ srv ``gripper/command`` std_srvs/SetBool: true = grasp (close with the force lim
 srv ``~/reset``         std_srvs/Trigger: back to the ``scenario``, ``seed`` and ``camera_*``
                         parameters (read at each reset, so they can be changed at run time first).
                         A scenario of another task (:mod:`sim_bridge.tasks`) builds that task's
-                        scene (refused while the viewer is open).
+                        scene (refused while the viewer is open). Sim time runs on: the scene
+                        restarts one control period after the current time (see "One clock" below).
+
+One clock: sim time starts at 0 with the node and never goes back while it lives, across
+``~/reset`` (also one that builds another task's scene: the new scene takes the clock on) and
+divergences: every stamp and ``/clock`` run on, the state after a reset has a new stamp (one
+control period on; a republished state keeps its stamp, a new state never does), so a bag recorded with ``use_sim_time:=true`` over several resets has
+monotonic log times equal to the header stamps. What happens within a scenario (the pusher's
+push, the camera's captures, the ground-truth rate) is timed from its reset, so the same seed and
+commands give the same run after a reset as from a fresh node (to the rounding of the time:
+its stamps are shifted by the reset's time).
 
 Divergence: if the physics diverges anyway (MuJoCo's bad-state warnings, see
 :mod:`sim_bridge.sim`), the scene restarts at the scenario's start with the clock running on,
@@ -60,8 +71,8 @@ applies at once. Bad values are refused with the reason; at start-up with a one-
 Modes (parameter ``mode``)
 --------------------------
 ``lockstep``: physics advances one control period per valid effort command, then publishes
-the new state, in the command's callback; with the same seed and commands a run is
-bit-identical. While no command arrives, the current state is republished every
+the new state, in the command's callback; with the same seed and commands a run from a fresh node is
+bit-identical (after a reset: the same to rounding, see "One clock"). While no command arrives, the current state is republished every
 ``lockstep_republish_period`` s (wall) with an unchanged stamp, so a controller that starts
 late finds a state to answer (a controller answers each stamp once). Teaching rule: while
 hand wrenches arrive and no effort command has come for ``lockstep_idle_timeout`` s (wall),
@@ -277,7 +288,8 @@ class SimBridgeNode(Node):
     def _camera_config(self, settings: dict[str, Any]) -> CameraConfig:
         return CameraConfig(**{field: settings[name] for name, field in _CAMERA.items()})
 
-    def _make_scene(self) -> PandaScene:
+    def _make_scene(self, start_time: float = 0.0) -> PandaScene:
+        """The scene of the ``scenario`` parameter's task, its clock starting at ``start_time`` (s)."""
         settings = self._settings
         timestep = settings["control_period"] / settings["physics_substeps"]
         if not 1e-5 <= timestep <= 0.01:
@@ -290,7 +302,7 @@ class SimBridgeNode(Node):
                 gripper_speed=settings["gripper_speed"], camera=self._camera_config(settings),
                 brake_damping=settings["brake_damping"], joint_friction=settings["joint_friction"],
                 max_hand_force=settings["max_hand_force"],
-                max_hand_torque=settings["max_hand_torque"])
+                max_hand_torque=settings["max_hand_torque"], start_time=start_time)
         except (TypeError, ValueError) as error:
             raise ConfigurationError(str(error)) from error
 
@@ -386,11 +398,11 @@ class SimBridgeNode(Node):
                     response.message = (f"scenario {scenario!r} is a task of its own: the viewer shows this scene, "
                                         "restart the node with the new scenario")
                     return response
-                self.scene = self._make_scene()
+                self.scene = self._make_scene(start_time=self.scene.time)  # its clock runs on
             self.scene.camera_config = self._camera_config(self._settings)
             state = self.scene.reset(scenario, seed)
             self._inputs = _Inputs()
-            self._next_truth = 0.0
+            self._next_truth = state.time
             self._divergences = 0
             self._publish(state)
         response.success = True
@@ -469,8 +481,10 @@ class SimBridgeNode(Node):
         message.header.stamp = stamp
         message.position, message.velocity, message.effort = (state.position.tolist(), state.velocity.tolist(),
                                                               state.effort.tolist())
-        self._joint_pub.publish(message)
+        # the clock first, then what happened at that time: a node on sim time (a recorder logging at
+        # it) has the state's time when the state arrives
         self._clock_pub.publish(Clock(clock=stamp))
+        self._joint_pub.publish(message)
         for measurement in self.scene.camera_measurements():  # delivered since the last state
             self._drill_pub.publish(_pose_message(measurement.stamp, measurement.pose))
         self._last_step_wall = time.monotonic()

@@ -17,8 +17,16 @@ huge position, velocity or acceleration: its ``mjWARN_BADQPOS``/``BADQVEL``/``BA
 warnings), to the model's reference configuration (all joints 0) and time 0, and says so only
 on stderr. :meth:`PandaScene.step` watches those warning counters and the state's finiteness
 after every step; on a divergence it restarts the scene at the scenario's start with the clock
-running on (time never goes back), engages the brakes and records a :class:`Divergence` in
-:attr:`PandaScene.divergences`. Hand wrenches beyond ``max_hand_force`` / ``max_hand_torque``
+running on, engages the brakes and records a :class:`Divergence` in :attr:`PandaScene.divergences`.
+
+One clock: a scene's time never goes back. A new scene starts at ``start_time`` (0 by default);
+:meth:`PandaScene.reset` restarts the scenario with the clock running on, one control period
+after the current time (the restart is a new state, so it has a new stamp, as the divergence
+recovery's restart at the end of its step has): the stamps of a node's messages (and the log times
+of a bag recorded at sim time) run on across resets. Everything timed within a scenario (the
+pusher, the camera's captures) counts from its start; the physics does not depend on the absolute
+time, so the same seed and commands give the same run after a reset as from a fresh scene, to the
+rounding of the time. Hand wrenches beyond ``max_hand_force`` / ``max_hand_torque``
 are refused before they can make it diverge.
 """
 
@@ -129,6 +137,9 @@ class PandaScene:
         attribute that can be changed at any time.
     max_hand_force, max_hand_torque : float
         Largest hand wrench (N, Nm, Euclidean norms) :meth:`set_hand_wrench` accepts; see there.
+    start_time : float
+        Sim time (s) at which the scene starts (a node that builds a new scene on a reset carries
+        its clock on with it).
 
     Attributes
     ----------
@@ -146,13 +157,13 @@ class PandaScene:
     def __init__(self, scenario: str | Scenario = "demo1", seed: int = 0, control_period: float = 0.001,
                  substeps: int = 1, grasp_force: float = 30.0, gripper_speed: float = 0.1,
                  camera: CameraConfig | None = None, brake_damping: float = 500.0, joint_friction: bool = True,
-                 max_hand_force: float = 200.0, max_hand_torque: float = 20.0):
+                 max_hand_force: float = 200.0, max_hand_torque: float = 20.0, start_time: float = 0.0):
         if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
             raise ValueError(f"substeps: expected a positive integer, got {substeps!r}")
         ranges = {"control_period": (control_period, 1e-4, 0.02), "grasp_force": (grasp_force, 1.0, 140.0),
                   "gripper_speed": (gripper_speed, 0.001, 0.5), "brake_damping": (brake_damping, 1.0, 1e5),
                   "max_hand_force": (max_hand_force, 0.0, math.inf),
-                  "max_hand_torque": (max_hand_torque, 0.0, math.inf)}
+                  "max_hand_torque": (max_hand_torque, 0.0, math.inf), "start_time": (start_time, 0.0, 1e9)}
         for name, (value, low, high) in ranges.items():
             if not (np.isfinite(value) and low <= value <= high):
                 raise ValueError(f"{name}: expected {low}..{high}, got {value!r}")
@@ -165,6 +176,8 @@ class PandaScene:
         self._friction = self.model.dof_frictionloss.copy()
         self.joint_friction = joint_friction
         self.data = mujoco.MjData(self.model)
+        self.data.time = float(start_time)
+        self._new = True  # the first reset starts the scenario at start_time, every later one after it
         self._bad_state = self.data.warning.number[_BAD_STATE]  # a live view of MuJoCo's counters
         self.camera_config = camera or CameraConfig()
         self.grasp_force = float(grasp_force)
@@ -210,14 +223,19 @@ class PandaScene:
         self._finger_bodies = {model.body("panda_leftfinger").id, model.body("panda_rightfinger").id}
 
     def reset(self, scenario: str | Scenario | None = None, seed: int | None = None) -> SimState:
-        """Start over: arm at the scenario's start configuration, hand open, drill in place.
+        """Start over: arm at the scenario's start configuration, hand open, drill in place, camera
+        primed, brakes released.
 
-        ``None`` keeps the current scenario (or seed). Returns the initial state.
+        The clock runs on (it never goes back, see the module docstring): the scenario starts one
+        control period after the current time (a new scene's first reset: at ``start_time``), and
+        its timing (the pusher's push, the camera's captures) counts from there. ``None`` keeps the
+        current scenario (or seed). Returns the initial state.
         """
         self.seed = self.seed if seed is None else _seed(seed)
         self.scenario = make_scenario(self.scenario if scenario is None else scenario, self.seed)
         self.divergences: list[Divergence] = []
-        self._start(0.0)
+        self._start(self.time if self._new else self.time + self.control_period)
+        self._new = False
         self.brake(False)
         return self.state()
 

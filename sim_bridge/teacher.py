@@ -197,7 +197,8 @@ class HandTeacher:
     Call :meth:`update` with the sim time and the 9 joint positions and velocities, at a
     steady rate (e.g. 200 Hz); it returns the wrench to apply and the events (see
     :data:`EVENTS`) the driver must carry out now. :attr:`done` turns true after
-    ``finish_demo``.
+    ``finish_demo``. Everything is timed from the first update (the sim's clock runs on across
+    resets), so a demonstration does not depend on when it starts.
     """
 
     def __init__(self, plan: list[Waypoint], style: TeachingStyle = TeachingStyle(), seed: int = 0,
@@ -209,7 +210,7 @@ class HandTeacher:
         self._rng = np.random.default_rng(seed)
         self._script: deque[_Activity] = deque()
         self._started = False
-        self._activity_start = 0.0
+        self._activity_start = self._origin = 0.0
         self._last_t: float | None = None
         self._load = np.zeros(3)
         self._drift = np.zeros(3)
@@ -287,7 +288,7 @@ class HandTeacher:
         position, rotation, jacobian, _ = self.model.kinematics(q, dq)
         twist = jacobian @ dq
         if not self._started:
-            self._started, self._activity_start = True, t
+            self._started, self._activity_start, self._origin = True, t, t
             self._build_script(Pose.from_rotation(position, rotation))
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
@@ -329,7 +330,7 @@ class HandTeacher:
         error = goal.position + self._drift - position
         self._load = np.clip(self._load + style.load_gain * error * dt, -style.max_force / 2, style.max_force / 2)
         frequencies, phases, directions = self._tremor
-        tremor = style.tremor_force * (np.sin(2 * np.pi * frequencies * t + phases) @ directions)
+        tremor = style.tremor_force * (np.sin(2 * np.pi * frequencies * (t - self._origin) + phases) @ directions)
         force = style.stiffness * error - style.damping * twist[:3] + self._load + tremor
         torque = (style.rotational_stiffness * pin.log3(goal.rotation @ rotation.T)
                   - style.rotational_damping * twist[3:])

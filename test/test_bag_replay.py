@@ -24,6 +24,7 @@ from kp_promp.model import KPModel, Regularization, learn
 from kp_promp.ros.bag import read_messages
 from kp_promp.robot import PandaModel
 from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, frame_pose_from_msg, stamp_seconds
+from kp_promp.ros.demo import run_events
 from kp_promp.skill import ControllerGains, SkillController
 from kp_promp.transforms import Pose, PoseFilter
 from numerics import assert_documents_close, perturbed_by_ulps
@@ -165,15 +166,23 @@ def recorded_control_run():
     return stream, commands
 
 
+def run_start() -> float:
+    """The stamp of the state the committed run started from (its ``started`` event)."""
+    events = run_events([json.loads(m.data) for _, m, _ in read_messages(BAGS / "handover.mcap",
+                                                                         ["/kp_controller/events"])])
+    return events[0]["stamp"]
+
+
 def commands_in_process(stream, perturb=lambda values: values) -> np.ndarray:
     """The handover's commands (n, 7) from the core alone, fed as the node feeds it.
 
-    Poses are filtered and fused in log order; the run starts at the first joint state after the
-    sim's reset (stamp 0) once a drill pose is in, and each state with a newer stamp is one cycle,
-    its ``q`` and ``dq`` passed through ``perturb`` first.
+    Poses are filtered and fused in log order; the run starts at the first joint state stamped as
+    the run's ``started`` event (the sim's reset) once a drill pose is in, and each state with a
+    newer stamp is one cycle, its ``q`` and ``dq`` passed through ``perturb`` first.
     """
     model = KPModel.load(BAGS / "model.json")
     drill, skill, reset, last_stamp, commands = PoseFilter(0.1), None, False, None, []
+    start = run_start()
     for topic, message in stream:
         if topic == "/drill/pose":
             drill.update(frame_pose_from_msg(message, "drill"), stamp_seconds(message.header))
@@ -181,7 +190,7 @@ def commands_in_process(stream, perturb=lambda values: values) -> np.ndarray:
                 skill.set_frames({"drill": drill.pose})
             continue
         state = arm_state(message)
-        reset = reset or state.stamp == 0.0
+        reset = reset or state.stamp == start
         if skill is None and reset and drill.pose is not None:
             skill = SkillController(model, ControllerGains(payload_mass=1.0), PandaModel())
             skill.start(state.q, state.dq, {"drill": drill.pose})
@@ -231,6 +240,7 @@ def test_replayed_control_run_reproduces_the_commands(ros, launch):
     assert ros.spin_until(lambda: "model received" in controller.output(), 20)
     stream, recorded = recorded_control_run()
     previous_stamp, started, reset, pose_cycles = None, False, False, set()
+    start = run_start()
     for topic, message in stream:
         if topic == "/drill/pose":
             drill.publish(message)
@@ -243,7 +253,7 @@ def test_replayed_control_run_reproduces_the_commands(ros, launch):
             assert response.success, response.message
             assert ros.spin_until(lambda: len(commands) > count, 10), "no command on ~/start"
             started = True
-        reset = reset or stamp == (0, 0)
+        reset = reset or stamp_seconds(message.header) == start
         if stamp == previous_stamp or not reset:
             continue  # a republished state (answered once), or one from before the sim's reset
         previous_stamp = stamp

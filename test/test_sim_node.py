@@ -74,6 +74,8 @@ def command(values) -> Float64MultiArray:
 
 
 def test_lockstep_runs_are_bit_identical_over_dds(ros, launch):
+    """A fresh node's run is PandaScene's, bit for bit; after a reset (the clock runs on) the same run
+    again, its stamps shifted by the reset's time, its values the same to the rounding of the time."""
     launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=handover", "-p", "seed:=3",
            "-p", "camera_dropout:=0.2")
     poses = []
@@ -83,21 +85,29 @@ def test_lockstep_runs_are_bit_identical_over_dds(ros, launch):
     runs = []
     for attempt in range(2):
         if attempt:
+            before = driver.latest.time
             assert ros.call(Trigger, "/sim_bridge/reset").success
-            assert ros.spin_until(lambda: driver.latest.time == 0.0, 10.0)
+            assert ros.spin_until(lambda: driver.latest.time > before, 10.0)
+            assert driver.latest.time == pytest.approx(before + 0.001, abs=1e-9), "the clock runs on"
+        start = driver.latest.time
         driver.states.clear()
         poses.clear()
         driver.run(ros.executor, steps=600)
         ros.spin_for(0.3)  # the last camera frames
-        # (the estimate a reset delivers at once, stamped 0, may arrive before or after the clear)
-        runs.append(([np.concatenate([[s.time], s.position, s.velocity, s.effort]) for s in driver.states],
-                     [(p.header.stamp.sec, p.header.stamp.nanosec, p.pose.position.x, p.pose.orientation.w)
-                      for p in poses if (p.header.stamp.sec, p.header.stamp.nanosec) != (0, 0)]))
+        # (the estimate a reset delivers at once, stamped at the start, may arrive before or after the clear)
+        stamp = lambda p: p.header.stamp.sec + 1e-9 * p.header.stamp.nanosec  # noqa: E731
+        runs.append((start, np.array([np.concatenate([[s.time], s.position, s.velocity, s.effort])
+                                      for s in driver.states]),
+                     [(stamp(p), p.pose.position.x, p.pose.orientation.w) for p in poses if stamp(p) > start]))
         assert {p.header.frame_id for p in poses} == {"panda_link0"}
-    (states_a, poses_a), (states_b, poses_b) = runs
-    assert len(states_a) >= 600 and np.array_equal(np.array(states_a), np.array(states_b))
-    assert poses_a == poses_b and 10 < len(poses_a) < 0.6 * 30  # 0.6 s at 30 Hz, 20 % dropped
-    # and the same as PandaScene in this process, bit for bit
+    (start_a, states_a, poses_a), (start_b, states_b, poses_b) = runs
+    assert start_a == 0.0 and len(states_a) >= 600 and states_a.shape == states_b.shape
+    # stamps are whole nanoseconds; the values follow a clock that differs by rounding (1e-16 s)
+    np.testing.assert_allclose(states_b[:, 0] - start_b, states_a[:, 0], atol=2e-9)
+    np.testing.assert_allclose(states_b[:, 1:], states_a[:, 1:], rtol=0, atol=1e-9)
+    assert len(poses_a) == len(poses_b) and 10 < len(poses_a) < 0.6 * 30  # 0.6 s at 30 Hz, 20 % dropped
+    np.testing.assert_allclose([(t - start_b, x, w) for t, x, w in poses_b], poses_a, rtol=0, atol=2e-9)
+    # and the fresh node's run is PandaScene's in this process, bit for bit
     scene = PandaScene("handover", seed=3, camera=CameraConfig(dropout=0.2))
     assert [m.stamp for m in scene.camera_measurements()] == [0.0], "a reset delivers one estimate at once"
     for row in states_a:
@@ -105,7 +115,7 @@ def test_lockstep_runs_are_bit_identical_over_dds(ros, launch):
         assert state.time == pytest.approx(row[0], abs=1e-9)  # stamps are whole nanoseconds
         assert np.array_equal(np.concatenate([state.position, state.velocity, state.effort]), row[1:])
     camera = [(m.pose.position[0], m.pose.orientation[3]) for m in scene.camera_measurements()]
-    assert camera == [(x, w) for _, _, x, w in poses_a]
+    assert camera == [(x, w) for _, x, w in poses_a]
 
 
 def test_invalid_commands_are_rejected_and_never_applied_in_lockstep(ros, launch):
@@ -225,10 +235,12 @@ def test_gripper_reset_and_ground_truth(ros, launch):
     assert set_scenario("demo3").successful
     ros.spin_for(0.5)
     assert states.time > 0.5
+    before = states.time
     response = ros.call(Trigger, "/sim_bridge/reset")
     assert response.success and "demo3" in response.message
-    assert ros.spin_until(lambda: states.time < 0.2, 3.0)
-    assert np.abs(states.position[:7] - START_CONFIGURATIONS[2]).max() < 1e-3
+    # the clock runs on across the reset: the next stamps are later, the arm is at the new start
+    assert ros.spin_until(lambda: np.abs(states.position[:7] - START_CONFIGURATIONS[2]).max() < 1e-3, 3.0)
+    assert states.time > before
 
 
 def test_sim_teacher_teaches_through_the_recorder_services(ros, launch):

@@ -128,8 +128,10 @@ def test_the_scene_restarts_at_the_scenario_start_when_the_physics_diverges():
     scene.step()
     assert len(scene.divergences) == 2 and "QPOS" in scene.divergences[1].reason
     assert np.isfinite(scene.state().position).all()
+    before = scene.time
     scene.reset()
-    assert scene.divergences == [] and not scene.braked and scene.time == 0.0
+    assert scene.divergences == [] and not scene.braked
+    assert abs(scene.time - (before + scene.control_period)) < 1e-12, "a reset runs the clock on, one period"
 
 
 def test_the_scene_refuses_wrenches_beyond_its_bounds_and_applies_nothing():
@@ -201,8 +203,10 @@ def test_the_node_reports_a_divergence_restarts_and_brakes(ros, sim_here, capfd)
         assert ros.spin_until(lambda: states.time > stamp, 5.0)
     assert ros.spin_until(lambda: len(statuses) > count, 5.0)
     assert statuses[-1]["diverged"] is False and statuses[-1]["divergences"] == 1
+    before = states.time
     assert ros.call(Trigger, "/sim_bridge/reset").success
-    assert ros.spin_until(lambda: states.time == 0.0, 5.0)
+    assert ros.spin_until(lambda: states.time > before, 5.0)
+    assert abs(states.time - (before + 0.001)) < 1e-6, "a reset runs the clock on by one period"
     assert sim.scene.divergences == []
 
 
@@ -224,8 +228,9 @@ def test_every_name_is_relative_to_the_namespace_but_the_clock(ros, launch):
         assert ros.spin_until(lambda: stamp(states[-1]) > last, 5.0)
     assert ros.spin_until(lambda: poses and statuses and truths, 5.0)
     assert ros.call(SetBool, "/robot1/gripper/command", SetBool.Request(data=True)).success
+    before = stamp(states[-1])
     assert ros.call(Trigger, "/robot1/sim_bridge/reset").success
-    assert ros.spin_until(lambda: stamp(states[-1]) == 0.0, 5.0)
+    assert ros.spin_until(lambda: stamp(states[-1]) > before, 5.0)  # the clock runs on across the reset
     graph = dict(ros.node.get_topic_names_and_types())
     for name in ("/joint_states", "/drill/pose", "/sim/drill/status", "/effort_controller/commands"):
         assert ros.node.count_publishers(name) == 0 and ros.node.count_subscribers(name) == 0, name

@@ -55,13 +55,14 @@ def teaching_filter(source: Path):
 
 def control_filter(source: Path):
     """The run's first CONTROL_SECONDS of sim time: everything logged before the first joint
-    state stamped later after the sim's reset (commands have no stamp, but follow their state)."""
+    state stamped later than that after the run's start (its ``started`` event: the sim's reset,
+    whose clock runs on); commands have no stamp, but follow their state."""
     from kp_promp.ros.bag import read_messages
-    reset, end = False, None
+    from kp_promp.ros.demo import run_events
+    start = run_events([json.loads(m.data) for _, m, _ in read_messages(source, ["/kp_controller/events"])])[0]["stamp"]
+    end = None
     for _, message, log in read_messages(source, ["/joint_states"]):
-        stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
-        reset = reset or stamp == 0.0
-        if reset and stamp > CONTROL_SECONDS:
+        if message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec > start + CONTROL_SECONDS:
             end = log
             break
     return lambda raw: end is None or raw.log_time < end

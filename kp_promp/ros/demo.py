@@ -13,6 +13,11 @@
 Every bag also holds the channels Foxglove draws, derived by the recorder from the recorded messages
 (:mod:`kp_promp.ros.visualization`): open one in Foxglove with the layout ``docs/foxglove/kp_promp.json``.
 
+One clock: the recorders run with ``use_sim_time``, so a bag's log times are sim time, the clock of
+the header stamps; the sim's clock runs on across its resets (:mod:`sim_bridge.node`), so they are
+monotonic over the teaching session's resets too. A run's bag may begin before the sim's reset (the
+end of the previous run): a run is its window of stamps from its controller events.
+
 Outputs in ``out/demo/`` (replaced on each run): ``summary.json`` (a list of runs with
 ``scenario``, ``grasp_success``, ``place_success``, ``duration_s``, ``effort``,
 ``max_tracking_error_m``, ``mcap``), ``model.json``, ``demos/``, ``bags/``, ``logs/``,
@@ -43,7 +48,7 @@ from kp_promp.ros.bringup import NodeSpec, Supervisor
 from kp_promp.ros.client import RosClient
 from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, pose_from_msg, stamp_seconds
 
-__all__ = ["RunResult", "analyse_run", "main", "run_demo"]
+__all__ = ["RunResult", "analyse_run", "main", "run_demo", "run_events"]
 
 ESSENTIAL = ("sim_bridge", "kp_recorder", "kp_learner", "kp_controller")
 TEACH_SCENARIOS = tuple(f"demo{k}" for k in range(1, 7))
@@ -106,7 +111,8 @@ class Demo:
         """Start an mcap_recorder for ``topics``; returns (process name, bag path)."""
         bag = self.out / "bags" / f"{name}.mcap"
         before = {t: self.client.node.count_subscribers(t) for t in topics}
-        self.supervisor.start(f"mcap_{name}", NodeSpec("mcap_recorder", {"output": str(bag)}, list(topics)))
+        self.supervisor.start(f"mcap_{name}", NodeSpec("mcap_recorder", {"output": str(bag), "use_sim_time": True},
+                                                       list(topics)))
         # subscribed once every topic that has publishers has one more subscriber
         self.client.spin_until(lambda: all(self.client.node.count_subscribers(t) > before[t] for t in topics
                                            if self.client.node.count_publishers(t)), 30.0)
@@ -191,11 +197,12 @@ def analyse_run(scenario: str, bag: Path, robot: PandaModel) -> tuple[RunResult,
             heights.append((stamp_seconds(message.header), message.pose.position.z))
         elif topic == "/kp_controller/events":
             events.append(json.loads(message.data))
-    # the bag may begin with the end of the previous run (EVENT_LOG's history): this run is its last start
-    starts = [k for k, e in enumerate(events) if e["event"] == "started"]
-    events = events[starts[-1]:] if starts else []
+    events = run_events(events)
     start = events[0]["stamp"] if events else None
     end = next((e["stamp"] for e in events if e["event"] in ("done", "stopped")), None)
+    if start is not None:  # the bag may begin before the sim's reset: the run is from its start on
+        references, heights = [r for r in references if r[0] >= start], [h for h in heights if h[0] >= start]
+        status = [s for s in status if s["stamp"] >= start]
     t = np.array([s for s, _ in joints])
     ee = np.array([p for _, p in joints])
     keep = (t >= start) & (t <= end) if start is not None and end is not None else np.zeros(len(t), bool)
@@ -243,10 +250,15 @@ def plot_run(result: RunResult, series: dict, path: Path) -> None:
     save_figure(figure, path)
 
 
-def _after_reset(samples: list[tuple[float, object]]) -> list[tuple[float, object]]:
-    """Stamped samples after the last jump back in time (the bag starts before the sim's reset)."""
-    jumps = [k for k in range(1, len(samples)) if samples[k][0] < samples[k - 1][0]]
-    return samples[jumps[-1]:] if jumps else samples
+def run_events(events: list[dict]) -> list[dict]:
+    """The controller events of a bag's run: from its last ``started`` on ([] without one).
+
+    A run's bag may begin with the end of the previous run (the events' latched history) and
+    before the sim's reset; the sim's clock runs on across resets, so the run is the window of
+    stamps from this start.
+    """
+    starts = [k for k, e in enumerate(events) if e["event"] == "started"]
+    return events[starts[-1]:] if starts else []
 
 
 def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path | None:
@@ -256,13 +268,19 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path |
     if not available:
         _log(f"no render: {why}")
         return None
-    drills, joints = [], []
-    for topic, message, _ in read_messages(bag, ["/joint_states", "/sim/drill/true_pose"]):
+    drills, joints, events = [], [], []
+    for topic, message, _ in read_messages(bag, ["/joint_states", "/sim/drill/true_pose", "/kp_controller/events"]):
         if topic == "/joint_states":
             joints.append((stamp_seconds(message.header), np.array(message.position)))
+        elif topic == "/kp_controller/events":
+            events.append(json.loads(message.data))
         else:
             drills.append((stamp_seconds(message.header), pose_from_msg(message.pose)))
-    joints, drills = _after_reset(joints), _after_reset(drills)
+    events = run_events(events)
+    if not events:
+        raise RuntimeError(f"{scenario}: the bag {bag} holds no start of a run")
+    start = events[0]["stamp"]  # the run, and its safe stop, from the sim's reset on
+    joints, drills = [j for j in joints if j[0] >= start], [d for d in drills if d[0] >= start]
     drill_times = np.array([t for t, _ in drills])
 
     def samples():
