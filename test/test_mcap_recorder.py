@@ -191,3 +191,37 @@ def test_recording_and_replaying_in_process_from_python(ros, tmp_path):
     assert ros.spin_until(lambda: len(replayed) == 10 and not thread.is_alive(), 20.0)
     assert result == [0] and replayed == [f"event {k}" for k in range(10)]
     player.destroy_node()
+
+
+def test_a_bag_on_sim_time_runs_on_across_the_sims_resets(ros, launch, tmp_path):
+    """The demo's recording: the lockstep sim reset twice under a recorder with use_sim_time. The
+    log times are the sim's clock, the clock of the header stamps, and never go back."""
+    from std_srvs.srv import Trigger
+    from sim_bridge.lockstep import LockstepDriver
+    path = tmp_path / "resets.mcap"
+    launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=demo1")
+    recorder = launch("mcap_recorder", "-o", str(path), "/joint_states", "/clock", "--ros-args",
+                      "-p", "use_sim_time:=true", "-p", "discovery_period:=0.1", "-p", "derived_channels:=false")
+    driver = LockstepDriver(ros.node, lambda state: [0.0] * 7, record=True)
+    driver.wait_for_sim(ros.executor)
+    assert ros.spin_until(lambda: ros.node.count_subscribers("/joint_states") >= 2, 20.0)
+    stamps = []
+    for reset in range(3):
+        if reset:
+            before = driver.latest.time
+            assert ros.call(Trigger, "/sim_bridge/reset").success
+            assert ros.spin_until(lambda: driver.latest.time > before, 10.0)
+        driver.run(ros.executor, steps=200)
+        stamps.append(driver.latest.time)
+    assert recorder.stop(signal.SIGINT) == 0
+    messages = list(read_messages(path))  # in log-time order
+    ns = lambda stamp: stamp.sec * 10**9 + stamp.nanosec  # noqa: E731
+    states = [(log, ns(message.header.stamp)) for topic, message, log in messages if topic == "/joint_states"]
+    clocks = {ns(message.clock) for topic, message, _ in messages if topic == "/clock"}
+    header = [stamp for _, stamp in states]
+    # the stamps run on across both resets in log order (they went back to 0 at each reset before)
+    assert header == sorted(header) and len(set(header)) > 3 * 200 - 10
+    assert header[-1] >= round(stamps[-1] * 1e9) > 600 * 10**6  # 3 x 200 steps and two resets
+    # one clock: the log times are times of the sim's clock (not receive times), as the stamps are
+    assert {log for log, _ in states} <= clocks and set(header) <= clocks
+    assert min(log for log, _ in states) >= min(clocks) > 0

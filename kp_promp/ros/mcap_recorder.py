@@ -30,7 +30,7 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
 - ``robot_meshes`` (``file``): mesh URIs of the derived ``robot_description``: ``file://`` paths of
   this install, ``box`` (boxes, drawn anywhere) or ``package`` (``package://``, unchanged).
 - ``use_sim_time``: log times are then the /clock time, and recording starts at the first /clock
-  (as ``ros2 bag record --use-sim-time``). Discovery runs on a steady timer either way, so a
+  (as ``ros2 bag record --use-sim-time``; also one of time 0, a sim that has just started). Discovery runs on a steady timer either way, so a
   recorder also finds its topics while a lockstep sim's clock stands still.
 
 Every parameter is read-only (:data:`PARAMETER_SPECS`): the file, the selection and the
@@ -85,10 +85,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.topic_endpoint_info import TopicEndpointInfo
+from rosgraph_msgs.msg import Clock as ClockMessage
 
 from kp_promp.ros.bag import DEFAULT_CHUNK_SIZE, BagWriter, adapt_request_to_offers, message_class
 from kp_promp.ros.node_cli import (ConfigurationError, cli_parameter_overrides, declare_tool_parameters,
@@ -170,6 +171,11 @@ class McapRecorder(Node):
         self._exclude = re.compile(self.get_parameter("exclude_regex").value or "(?!)")
         self._depth = self.get_parameter("queue_depth").value
         self._use_sim_time = self.get_parameter("use_sim_time").value
+        # a first /clock (its time may be 0: a sim that has just started) lets recording begin
+        self._clock_seen = not self._use_sim_time
+        if self._use_sim_time:
+            self._clock_subscription = self.create_subscription(
+                ClockMessage, "/clock", self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
         self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
                                  compression=self.get_parameter("compression").value,
                                  chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
@@ -206,7 +212,7 @@ class McapRecorder(Node):
 
     def _discover(self) -> None:
         """Subscribe to every wanted topic that has publishers and is not recorded yet."""
-        if self._use_sim_time and self.get_clock().now().nanoseconds == 0:
+        if not self._clock_seen:
             self.get_logger().info("use_sim_time is set: waiting for /clock before recording",
                                    throttle_duration_sec=5.0)
             return
@@ -263,6 +269,10 @@ class McapRecorder(Node):
                 return
 
     # messages --------------------------------------------------------------------------------
+
+    def _on_clock(self, _message: ClockMessage) -> None:
+        self._clock_seen = True
+        self.destroy_subscription(self._clock_subscription)  # the node's time source keeps the clock
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         received = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
