@@ -194,14 +194,14 @@ def test_recording_and_replaying_in_process_from_python(ros, tmp_path):
 
 
 def test_a_bag_on_sim_time_runs_on_across_the_sims_resets(ros, launch, tmp_path):
-    """The demo's recording: the lockstep sim reset twice under a recorder with use_sim_time. The
-    log times are the sim's clock, the clock of the header stamps, and never go back."""
+    """The demo's recording: the lockstep sim reset twice under a recorder with use_sim_time and
+    log_time:=header. The log times are the header stamps, on the sim's clock, and never go back."""
     from std_srvs.srv import Trigger
     from sim_bridge.lockstep import LockstepDriver
     path = tmp_path / "resets.mcap"
     launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=demo1")
     recorder = launch("mcap_recorder", "-o", str(path), "/joint_states", "/clock", "--ros-args",
-                      "-p", "use_sim_time:=true", "-p", "discovery_period:=0.1", "-p", "derived_channels:=false")
+                      "-p", "use_sim_time:=true", "-p", "log_time:=header", "-p", "discovery_period:=0.1")
     driver = LockstepDriver(ros.node, lambda state: [0.0] * 7, record=True)
     driver.wait_for_sim(ros.executor)
     assert ros.spin_until(lambda: ros.node.count_subscribers("/joint_states") >= 2, 20.0)
@@ -214,14 +214,28 @@ def test_a_bag_on_sim_time_runs_on_across_the_sims_resets(ros, launch, tmp_path)
         driver.run(ros.executor, steps=200)
         stamps.append(driver.latest.time)
     assert recorder.stop(signal.SIGINT) == 0
-    messages = list(read_messages(path))  # in log-time order
+    messages = list(read_messages(path, ["/joint_states", "/clock"]))  # in log-time order
     ns = lambda stamp: stamp.sec * 10**9 + stamp.nanosec  # noqa: E731
     states = [(log, ns(message.header.stamp)) for topic, message, log in messages if topic == "/joint_states"]
     clocks = {ns(message.clock) for topic, message, _ in messages if topic == "/clock"}
     header = [stamp for _, stamp in states]
-    # the stamps run on across both resets in log order (they went back to 0 at each reset before)
-    assert header == sorted(header) and len(set(header)) > 3 * 200 - 10
-    assert header[-1] >= round(stamps[-1] * 1e9) > 600 * 10**6  # 3 x 200 steps and two resets
-    # one clock: the log times are times of the sim's clock (not receive times), as the stamps are
-    assert {log for log, _ in states} <= clocks and set(header) <= clocks
-    assert min(log for log, _ in states) >= min(clocks) > 0
+    # the sim's stamps run on across both resets as they come (they went back to 0 at each reset before)
+    received = [state.time for state in driver.states]
+    assert received == sorted(received) and len(set(header)) > 3 * 200 - 10
+    assert header[-1] >= round(stamps[-1] * 1e9) > 590 * 10**6  # 3 x 200 steps and two resets, not 0.2 s
+    # one clock: each state is logged at its stamp, a time of the sim's clock, as is everything else
+    assert all(log == stamp for log, stamp in states)
+    assert set(header) <= clocks and {log for _, _, log in messages} <= clocks
+    # the derived /tf (stamped at its log time, test_visualization.py) of each tenth state at its time
+    tf = [raw.log_time for raw in read_raw(path, ["/tf"])]
+    assert len(tf) >= len(header) // 10 - 1 and set(tf) <= set(header)
+
+
+def test_header_stamps_are_read_from_the_serialized_bytes_of_either_endianness():
+    import struct
+    from kp_promp.ros.mcap_recorder import header_stamp
+    message = JointState()
+    message.header.stamp.sec, message.header.stamp.nanosec = 5, 7
+    assert header_stamp(serialize_message(message)) == 5_000_000_007  # little endian, as rclpy writes
+    assert header_stamp(b"\x00\x00\x00\x00" + struct.pack(">iI", 5, 7) + b"rest") == 5_000_000_007
+    assert header_stamp(b"\x00\x01\x00\x00\x05") == 0, "too short: no stamp (logged at receive time)"

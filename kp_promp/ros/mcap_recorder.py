@@ -30,7 +30,14 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
 - ``robot_meshes`` (``file``): mesh URIs of the derived ``robot_description``: ``file://`` paths of
   this install, ``box`` (boxes, drawn anywhere) or ``package`` (``package://``, unchanged).
 - ``use_sim_time``: log times are then the /clock time, and recording starts at the first /clock
-  (as ``ros2 bag record --use-sim-time``; also one of time 0, a sim that has just started). Discovery runs on a steady timer either way, so a
+  (as ``ros2 bag record --use-sim-time``; also one of time 0, a sim that has just started).
+- ``log_time`` (``receive``): ``receive`` logs a message at the time it is taken, the middleware's
+  receive time (rosbag2's), or with ``use_sim_time`` the /clock time then (which may already be a
+  few steps past the state's own time: the recorder takes a message when its executor gets to it);
+  ``header`` logs a message whose type begins with a ``std_msgs/Header`` (and whose stamp is not 0)
+  at its stamp, every other one as ``receive``: log times and header stamps are then one clock
+  exactly (the demo's bags, sim time on both). A topic stamped on another clock than the recorder's
+  would then have log times on that clock. Discovery runs on a steady timer either way, so a
   recorder also finds its topics while a lockstep sim's clock stands still.
 
 Every parameter is read-only (:data:`PARAMETER_SPECS`): the file, the selection and the
@@ -52,8 +59,8 @@ transport"). A ``queue_depth`` > 0 bounds the memory at the price of such silent
 publisher appearing later with a weaker offer is warned about (its messages cannot be received).
 
 The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
-time is the middleware's receive timestamp and publish time the publisher's source timestamp
-(rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
+time is the middleware's receive timestamp (unless ``use_sim_time`` or ``log_time`` say otherwise)
+and publish time the publisher's source timestamp (rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
 summary and index, report the messages per topic (and any the middleware reported lost) and exit 0;
 after SIGKILL every chunk but the one being filled is readable (see :mod:`kp_promp.ros.bag`).
 
@@ -70,6 +77,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import struct
 import sys
 import time
 from collections import Counter
@@ -126,6 +134,9 @@ PARAMETER_SPECS: dict[str, Spec] = {
                              read_only=True),
     "tf_divider": Spec(10, "derived /tf of the arm every n-th joint state (1: every one)", low=1, high=100_000,
                        read_only=True),
+    "log_time": Spec("receive", "receive: when the message is taken (receive time, or the /clock time with "
+                                "use_sim_time); header: at its header stamp if it has one (not 0), else as receive",
+                     choices=("receive", "header"), read_only=True),
     "robot_meshes": Spec("file", "mesh URIs of the derived robot_description: file:// paths of this install, "
                                  "boxes, or package:// as in the URDF", choices=MESHES, read_only=True),
 }
@@ -151,6 +162,18 @@ def bag_path(output: str, now: datetime) -> Path:
     return Path(output or ".") / now.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
 
+def header_stamp(data: bytes) -> int:
+    """The header stamp (ns) of a serialized message that begins with a std_msgs/Header; 0 if too short.
+
+    CDR: a 4-byte encapsulation header (its second byte 1 for little endian), then the stamp's
+    ``int32 sec`` and ``uint32 nanosec``.
+    """
+    if len(data) < 12:
+        return 0
+    sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return max(sec * 1_000_000_000 + nanosec, 0)
+
+
 def _is_hidden(topic: str) -> bool:
     return any(part.startswith("_") for part in topic.split("/"))
 
@@ -171,6 +194,8 @@ class McapRecorder(Node):
         self._exclude = re.compile(self.get_parameter("exclude_regex").value or "(?!)")
         self._depth = self.get_parameter("queue_depth").value
         self._use_sim_time = self.get_parameter("use_sim_time").value
+        self._log_at_stamp = self.get_parameter("log_time").value == "header"
+        self._stamped: set[str] = set()  # recorded topics whose messages begin with a std_msgs/Header
         # a first /clock (its time may be 0: a sim that has just started) lets recording begin
         self._clock_seen = not self._use_sim_time
         if self._use_sim_time:
@@ -242,6 +267,8 @@ class McapRecorder(Node):
             self._ignore(topic, str(error))
             return
         offers = [info.qos_profile for info in infos]
+        if next(iter(msg_type.get_fields_and_field_types().values()), None) == "std_msgs/Header":
+            self._stamped.add(topic)
         self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
         qos = adapt_request_to_offers(offers, self._depth)
         self._recorded[topic] = self.create_subscription(
@@ -275,10 +302,12 @@ class McapRecorder(Node):
         self.destroy_subscription(self._clock_subscription)  # the node's time source keeps the clock
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
-        received = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
-        self._writer.write(topic, data, received, info["source_timestamp"])
+        logged = header_stamp(data) if self._log_at_stamp and topic in self._stamped else 0
+        if not logged:
+            logged = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
+        self._writer.write(topic, data, logged, info["source_timestamp"])
         if self._derived is not None and topic in self._derived.inputs:
-            self._derived.on_message(topic, data, received)
+            self._derived.on_message(topic, data, logged)
 
     def _on_lost(self, topic: str, event) -> None:
         self._lost[topic] += event.total_count_change
