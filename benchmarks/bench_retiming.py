@@ -25,6 +25,7 @@ Run: ``.venv/bin/python benchmarks/bench_retiming.py``
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -50,8 +51,12 @@ def handover_run(retiming: bool) -> tuple[np.ndarray, SkillController]:
     """Reference states (cycles, 3, 3) of the handover replayed into the core, as the node feeds it."""
     from kp_promp.ros.bag import read_messages
     from kp_promp.ros.common import frame_pose_from_msg, stamp_seconds
+    from kp_promp.ros.demo import run_events
     model = KPModel.load(ROOT / "bags" / "model.json")
     drill, skill, reset, last, states = PoseFilter(0.1), None, False, None, []
+    # the run starts at the state its started event names (the sim's reset: its clock runs on)
+    start = run_events([json.loads(m.data) for _, m, _ in read_messages(ROOT / "bags" / "handover.mcap",
+                                                                        ["/kp_controller/events"])])[0]["stamp"]
     for topic, message, _ in read_messages(ROOT / "bags" / "handover.mcap", ["/joint_states", "/drill/pose"]):
         if topic == "/drill/pose":
             drill.update(frame_pose_from_msg(message, "drill"), stamp_seconds(message.header))
@@ -59,7 +64,7 @@ def handover_run(retiming: bool) -> tuple[np.ndarray, SkillController]:
                 skill.set_frames({"drill": drill.pose})
             continue
         state = _arm_state(message, stamp_seconds(message.header))
-        reset = reset or state.stamp == 0.0
+        reset = reset or state.stamp == start
         if skill is None and reset and drill.pose is not None:
             skill = SkillController(model, ControllerGains(payload_mass=1.0), PandaModel(), retiming=retiming)
             skill.start(state.q, state.dq, {"drill": drill.pose})

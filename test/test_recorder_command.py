@@ -195,7 +195,9 @@ def test_teacher_waits_until_the_recorder_has_joint_states(ros, launch, tmp_path
     assert not wrenches, "the hand moved the arm before the recorder had accepted start_demo"
     frozen = len(stamps)
     assert ros.spin_until(lambda: len(stamps) > frozen, 5)  # the waiting sim republishes its state ...
-    assert len(set(stamps)) == 1, "the lockstep sim's time ran while the teacher waited"  # ... at the same time
+    # ... at the same time: the teacher's reset ran the clock on by one period (0.001 s), no step did
+    assert len(set(stamps[frozen - 1:])) == 1 and max(stamps) <= 0.001 + 1e-12, \
+        "the lockstep sim's time ran while the teacher waited"
     relay["open"] = True
     assert ros.spin_until(lambda: any(e["ok"] for e in events.of("start_demo")), 20), teacher.output()
     accepted = len(events.of("start_demo"))
