@@ -118,36 +118,22 @@ class PoseFilter:
 
     ``x <- x + alpha (z - x)`` with ``alpha = 1 - exp(-dt / time_constant)``: linear in the
     position, along the shortest rotation in the orientation. A ``time_constant`` of 0
-    passes the poses through. A repeated stamp is ignored. The filter restarts at a sample
-    stamped earlier than the last one (time went back: a bag restarted) and at one farther
-    than ``restart_distance`` (m) or ``restart_angle`` (rad) from the estimate: the object was
-    put elsewhere (a reset of the sim, whose clock runs on, or a person), far beyond a camera's
-    noise (millimetres, hundredths of a radian) and beyond what a tracked object moves between
-    two frames.
+    passes the poses through. A repeated stamp is ignored; a stamp earlier than the last
+    one (time went back: a bag restarted) restarts the filter.
     """
 
-    def __init__(self, time_constant: float, restart_distance: float = 0.05, restart_angle: float = 0.5):
+    def __init__(self, time_constant: float):
         if not (np.isfinite(time_constant) and time_constant >= 0.0):
             raise ValueError(f"time_constant: must be >= 0 s, got {time_constant!r}")
-        for name, value in (("restart_distance", restart_distance), ("restart_angle", restart_angle)):
-            if not (np.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name}: must be > 0, got {value!r}")
         self.time_constant = float(time_constant)
-        self.restart_distance, self.restart_angle = float(restart_distance), float(restart_angle)
         self.pose: Pose | None = None
         self.stamp = -np.inf
 
     def update(self, pose: Pose, stamp: float) -> Pose:
         """Filter a new sample taken at ``stamp`` (s); returns the filtered pose."""
-        if self.pose is None or self.time_constant == 0.0 or stamp < self.stamp or self._moved(pose):
+        if self.pose is None or self.time_constant == 0.0 or stamp < self.stamp:
             self.pose, self.stamp = pose, stamp
         elif stamp > self.stamp:
             alpha = 1.0 - np.exp(-(stamp - self.stamp) / self.time_constant)
             self.pose, self.stamp = interpolate(self.pose, pose, alpha), stamp
         return self.pose
-
-    def _moved(self, pose: Pose) -> bool:
-        """Whether ``pose`` is farther from the estimate than the restart bounds."""
-        turn = quat.relative_rotvec(self.pose.orientation, pose.orientation)
-        return bool(np.linalg.norm(pose.position - self.pose.position) > self.restart_distance
-                    or np.linalg.norm(turn) > self.restart_angle)

@@ -1,7 +1,6 @@
 """The quaternion kernels against scipy's Rotation (an independent implementation)."""
 
 import numpy as np
-import pytest
 from scipy.spatial.transform import Rotation
 
 from kp_promp import quaternion as quat
@@ -60,20 +59,4 @@ def test_pose_filter_smooths_noise_and_follows_motion():
     assert np.std(filtered) < 0.5 * np.std(raw)
     assert pose_filter.update(noisy, t) is out, "a repeated stamp changes nothing"
     reset = Pose(np.zeros(3), np.array([0, 0, 0, 1.0]))
-    assert pose_filter.update(reset, 0.0) is reset, "time going back (a bag restarted) restarts the filter"
-
-
-def test_pose_filter_restarts_on_an_object_put_elsewhere():
-    """A sim reset runs its clock on: the object's new place (beyond the restart bounds) is taken at once."""
-    from kp_promp.transforms import Pose, PoseFilter
-    pose_filter = PoseFilter(0.1, restart_distance=0.05, restart_angle=0.5)
-    pose_filter.update(Pose(np.array([0.5, 0.0, 0.0]), np.array([0, 0, 0, 1.0])), 1.0)
-    near = pose_filter.update(Pose(np.array([0.54, 0.0, 0.0]), np.array([0, 0, 0, 1.0])), 1.01)
-    assert 0.5 < near.position[0] < 0.51, "4 cm (within the bound) is filtered"
-    moved = Pose(np.array([0.6, 0.0, 0.0]), np.array([0, 0, 0, 1.0]))
-    assert pose_filter.update(moved, 1.02) is moved, "beyond 5 cm: a new place"
-    turned = Pose(moved.position, quat.exp(np.array([0.0, 0.0, 0.6])))
-    assert pose_filter.update(turned, 1.03) is turned, "beyond 0.5 rad: a new place"
-    for bad in ({"restart_distance": 0.0}, {"restart_angle": float("nan")}, {"time_constant": -1.0}):
-        with pytest.raises(ValueError, match=next(iter(bad))):
-            PoseFilter(**{"time_constant": 0.1, **bad})
+    assert pose_filter.update(reset, 0.0) is reset, "time going back (a restarted bag) restarts the filter"
