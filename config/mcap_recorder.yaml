@@ -15,7 +15,7 @@ mcap_recorder:
     discovery_period: 0.5        # seconds (> 0) between searches for new topics
     flush_period: 5.0            # close a chunk at least this often (s) so a crash loses little; 0: when full
     use_sim_time: false          # true: log times from /clock, recording starts at the first /clock
-    log_time: "receive"          # receive (when taken: receive time, /clock time with use_sim_time) | header (at the header stamp)
+    log_time: "receive"          # receive (when taken: receive time, /clock time with use_sim_time) | sim (header stamp, else newest /clock)
     # /tf (forward kinematics of the recorded joint states), /tf_static, robot_description and markers
     # for Foxglove, derived from the recorded messages (kp_promp/ros/visualization.py). false: record
     # the graph's /tf, /tf_static and robot_description instead (robot_state_publisher on a full install)

@@ -21,7 +21,10 @@ no part of the demonstration is shown before the recorder listens. The teacher's
 again.
 
 The sim may run in ``realtime`` or ``lockstep`` mode (the hand's wrenches make a lockstep
-sim run in real time, see :mod:`sim_bridge.node`). The plan comes from the scenario's
+sim run in real time, see :mod:`sim_bridge.node`). A lockstep sim that no wrench reached for its
+idle timeout (the teacher or the sim held up on a loaded machine) stands still and republishes its
+state with the same stamp: the teacher then sends its last wrench again (the hand is still on the
+arm), so the sim runs on and the next update comes. The plan comes from the scenario's
 constants, so with ``reset_sim`` false the sim must already be in that scenario.
 
 Names are relative to the node's namespace (in the root namespace ``/sim/hand_wrench``,
@@ -191,6 +194,7 @@ class TeacherNode(Node):
         self._teacher: HandTeacher | None = None
         self._demo = -1
         self._last_stamp = -1.0
+        self._wrench: tuple[np.ndarray, np.ndarray] | None = None  # the hand's last (force, torque)
         self._start_accepted = False  # the recorder accepted start_demo: the hand takes the arm
         self._start_refused_since: float | None = None
         self._next_update = 0.0
@@ -243,7 +247,7 @@ class TeacherNode(Node):
         seed = self.get_parameter("seed").value + self._demo
         self.style = self._style()  # as the parameters are now
         self._teacher = HandTeacher(teaching_plan(scenario), self.style, seed=seed, model=self.model)
-        self._next_update = 0.0
+        self._next_update, self._wrench = 0.0, None
 
     def _on_state(self, message: JointState) -> None:
         stamp = message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec
@@ -252,11 +256,19 @@ class TeacherNode(Node):
             return
         if self._teacher is None and self._start_accepted:
             self._start_teacher()
-        self._last_stamp = stamp
-        if self._teacher is None or self._teacher.done or stamp < self._next_update:
+        republished, self._last_stamp = stamp == self._last_stamp, stamp
+        if self._teacher is None or self._teacher.done:
+            return
+        if republished and self._wrench is not None:
+            # a lockstep sim that stood still (no wrench reached it for its idle timeout, e.g. on a loaded
+            # machine) republishes its state: the hand is still there, so its last wrench is sent again
+            self._publish_wrench(message.header.stamp, *self._wrench)
+            return
+        if stamp < self._next_update:
             return
         self._next_update = stamp + 1.0 / self.get_parameter("update_rate").value
         command = self._teacher.update(stamp, message.position, message.velocity)
+        self._wrench = (command.force, command.torque)
         self._publish_wrench(message.header.stamp, command.force, command.torque)
         for event in command.events:
             if event != "start_demo":  # called already, before the hand took the arm

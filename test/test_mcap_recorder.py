@@ -194,14 +194,14 @@ def test_recording_and_replaying_in_process_from_python(ros, tmp_path):
 
 
 def test_a_bag_on_sim_time_runs_on_across_the_sims_resets(ros, launch, tmp_path):
-    """The demo's recording: the lockstep sim reset twice under a recorder with use_sim_time and
-    log_time:=header. The log times are the header stamps, on the sim's clock, and never go back."""
+    """The demo's recording: the lockstep sim reset twice under a recorder with log_time:=sim. The
+    log times are the header stamps, on the sim's clock, and never go back."""
     from std_srvs.srv import Trigger
     from sim_bridge.lockstep import LockstepDriver
     path = tmp_path / "resets.mcap"
     launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=demo1")
     recorder = launch("mcap_recorder", "-o", str(path), "/joint_states", "/clock", "--ros-args",
-                      "-p", "use_sim_time:=true", "-p", "log_time:=header", "-p", "discovery_period:=0.1")
+                      "-p", "log_time:=sim", "-p", "discovery_period:=0.1")
     driver = LockstepDriver(ros.node, lambda state: [0.0] * 7, record=True)
     driver.wait_for_sim(ros.executor)
     assert ros.spin_until(lambda: ros.node.count_subscribers("/joint_states") >= 2, 20.0)

@@ -13,9 +13,9 @@
 Every bag also holds the channels Foxglove draws, derived by the recorder from the recorded messages
 (:mod:`kp_promp.ros.visualization`): open one in Foxglove with the layout ``docs/foxglove/kp_promp.json``.
 
-One clock: the recorders run with ``use_sim_time`` and ``log_time:=header``, so a bag's log times
-are sim time: a stamped message's log time is its header stamp, any other's the /clock time when
-the recorder took it; the sim's clock runs on across its resets (:mod:`sim_bridge.node`), so they
+One clock: the recorders run with ``log_time:=sim``, so a bag's log times are sim time: a stamped
+message's log time is its header stamp, any other's the newest /clock time when the recorder took
+it; the sim's clock runs on across its resets (:mod:`sim_bridge.node`), so they
 are monotonic over the teaching session's resets too. A run's bag may begin before the sim's reset (the
 end of the previous run): a run is its window of stamps from its controller events.
 
@@ -112,8 +112,7 @@ class Demo:
         """Start an mcap_recorder for ``topics``; returns (process name, bag path)."""
         bag = self.out / "bags" / f"{name}.mcap"
         before = {t: self.client.node.count_subscribers(t) for t in topics}
-        self.supervisor.start(f"mcap_{name}", NodeSpec("mcap_recorder", {"output": str(bag), "use_sim_time": True,
-                                                                        "log_time": "header"},
+        self.supervisor.start(f"mcap_{name}", NodeSpec("mcap_recorder", {"output": str(bag), "log_time": "sim"},
                                                        list(topics)))
         # subscribed once every topic that has publishers has one more subscriber
         self.client.spin_until(lambda: all(self.client.node.count_subscribers(t) > before[t] for t in topics

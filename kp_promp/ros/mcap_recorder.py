@@ -33,12 +33,14 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
   (as ``ros2 bag record --use-sim-time``; also one of time 0, a sim that has just started).
 - ``log_time`` (``receive``): ``receive`` logs a message at the time it is taken, the middleware's
   receive time (rosbag2's), or with ``use_sim_time`` the /clock time then (which may already be a
-  few steps past the state's own time: the recorder takes a message when its executor gets to it);
-  ``header`` logs a message whose type begins with a ``std_msgs/Header`` (and whose stamp is not 0)
-  at its stamp, every other one as ``receive``: log times and header stamps are then one clock
-  exactly (the demo's bags, sim time on both). A topic stamped on another clock than the recorder's
-  would then have log times on that clock. Discovery runs on a steady timer either way, so a
-  recorder also finds its topics while a lockstep sim's clock stands still.
+  few steps past the state's own time: the recorder takes a message when its executor gets to it).
+  ``sim`` logs a message whose type begins with a ``std_msgs/Header`` (stamp not 0) or a time (a
+  ``rosgraph_msgs/Clock``) at that stamp, and every other one at the newest /clock time received
+  (read from the serialized /clock messages, without the node's time source, whose deserializing
+  of a 1 kHz clock would slow a recorder down); recording starts at the first /clock. Log times
+  and header stamps are then one clock exactly (the demo's bags). A topic stamped on another clock
+  would have log times on that clock. Discovery runs on a steady timer either way, so a recorder
+  also finds its topics while a lockstep sim's clock stands still.
 
 Every parameter is read-only (:data:`PARAMETER_SPECS`): the file, the selection and the
 subscriptions are set up at start-up, so a change at run time is refused rather than ignored. A
@@ -135,8 +137,8 @@ PARAMETER_SPECS: dict[str, Spec] = {
     "tf_divider": Spec(10, "derived /tf of the arm every n-th joint state (1: every one)", low=1, high=100_000,
                        read_only=True),
     "log_time": Spec("receive", "receive: when the message is taken (receive time, or the /clock time with "
-                                "use_sim_time); header: at its header stamp if it has one (not 0), else as receive",
-                     choices=("receive", "header"), read_only=True),
+                                "use_sim_time); sim: at its header stamp if it has one (not 0), else at the newest "
+                                "/clock time", choices=("receive", "sim"), read_only=True),
     "robot_meshes": Spec("file", "mesh URIs of the derived robot_description: file:// paths of this install, "
                                  "boxes, or package:// as in the URDF", choices=MESHES, read_only=True),
 }
@@ -162,8 +164,12 @@ def bag_path(output: str, now: datetime) -> Path:
     return Path(output or ".") / now.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
 
+#: First field types whose stamp :func:`header_stamp` reads (``rosgraph_msgs/Clock`` begins with a time).
+STAMP_TYPES = ("std_msgs/Header", "builtin_interfaces/Time")
+
+
 def header_stamp(data: bytes) -> int:
-    """The header stamp (ns) of a serialized message that begins with a std_msgs/Header; 0 if too short.
+    """The stamp (ns) of a serialized message that begins with a std_msgs/Header or a time; 0 if too short.
 
     CDR: a 4-byte encapsulation header (its second byte 1 for little endian), then the stamp's
     ``int32 sec`` and ``uint32 nanosec``.
@@ -194,13 +200,15 @@ class McapRecorder(Node):
         self._exclude = re.compile(self.get_parameter("exclude_regex").value or "(?!)")
         self._depth = self.get_parameter("queue_depth").value
         self._use_sim_time = self.get_parameter("use_sim_time").value
-        self._log_at_stamp = self.get_parameter("log_time").value == "header"
-        self._stamped: set[str] = set()  # recorded topics whose messages begin with a std_msgs/Header
+        self._sim_log = self.get_parameter("log_time").value == "sim"
+        self._stamped: set[str] = set()  # recorded topics whose messages begin with a header or a time
+        self._clock_ns = 0  # the newest /clock time (log_time sim)
         # a first /clock (its time may be 0: a sim that has just started) lets recording begin
-        self._clock_seen = not self._use_sim_time
-        if self._use_sim_time:
+        self._clock_seen = not (self._use_sim_time or self._sim_log)
+        if self._use_sim_time or self._sim_log:
             self._clock_subscription = self.create_subscription(
-                ClockMessage, "/clock", self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+                ClockMessage, "/clock", self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+                raw=True)
         self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
                                  compression=self.get_parameter("compression").value,
                                  chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
@@ -267,7 +275,7 @@ class McapRecorder(Node):
             self._ignore(topic, str(error))
             return
         offers = [info.qos_profile for info in infos]
-        if next(iter(msg_type.get_fields_and_field_types().values()), None) == "std_msgs/Header":
+        if next(iter(msg_type.get_fields_and_field_types().values()), None) in STAMP_TYPES:
             self._stamped.add(topic)
         self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
         qos = adapt_request_to_offers(offers, self._depth)
@@ -297,13 +305,17 @@ class McapRecorder(Node):
 
     # messages --------------------------------------------------------------------------------
 
-    def _on_clock(self, _message: ClockMessage) -> None:
+    def _on_clock(self, data: bytes) -> None:
         self._clock_seen = True
-        self.destroy_subscription(self._clock_subscription)  # the node's time source keeps the clock
+        if self._sim_log:
+            self._clock_ns = header_stamp(data)
+        else:
+            self.destroy_subscription(self._clock_subscription)  # the node's time source keeps the clock
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
-        logged = header_stamp(data) if self._log_at_stamp and topic in self._stamped else 0
-        if not logged:
+        if self._sim_log:
+            logged = (header_stamp(data) if topic in self._stamped else 0) or self._clock_ns
+        else:
             logged = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
         self._writer.write(topic, data, logged, info["source_timestamp"])
         if self._derived is not None and topic in self._derived.inputs:

@@ -28,7 +28,7 @@ One clock (a decision): a derived message is stamped with the log time of the me
 from (the static ones and the markers with the log time they are written at), and logged at that
 time. In a bag, the 3D panel then looks every transform up on the clock it plays by, whatever
 clock the sources' stamps are on: a recorder on receive times has wall-clock log times and the
-sim's sim-time stamps; the demo's recorders (``use_sim_time``, ``log_time:=header``) log at the
+sim's sim-time stamps; the demo's recorders (``log_time:=sim``) log at the
 stamps, and the sim's clock runs on across its resets, so there the two are one clock. The recorded messages
 themselves are kept as they arrived, stamps included (as rosbag2 keeps them). The sources' header
 stamps still pair what belongs together (a reference with its joint state; a republished joint
