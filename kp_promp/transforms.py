@@ -119,7 +119,7 @@ class PoseFilter:
     ``x <- x + alpha (z - x)`` with ``alpha = 1 - exp(-dt / time_constant)``: linear in the
     position, along the shortest rotation in the orientation. A ``time_constant`` of 0
     passes the poses through. A repeated stamp is ignored; a stamp earlier than the last
-    one (time went back: a simulation was reset, a bag restarted) restarts the filter.
+    one (time went back: a bag restarted) restarts the filter.
     """
 
     def __init__(self, time_constant: float):

@@ -59,4 +59,4 @@ def test_pose_filter_smooths_noise_and_follows_motion():
     assert np.std(filtered) < 0.5 * np.std(raw)
     assert pose_filter.update(noisy, t) is out, "a repeated stamp changes nothing"
     reset = Pose(np.zeros(3), np.array([0, 0, 0, 1.0]))
-    assert pose_filter.update(reset, 0.0) is reset, "time going back (a reset sim) restarts the filter"
+    assert pose_filter.update(reset, 0.0) is reset, "time going back (a restarted bag) restarts the filter"

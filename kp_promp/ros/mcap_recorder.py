@@ -30,8 +30,17 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
 - ``robot_meshes`` (``file``): mesh URIs of the derived ``robot_description``: ``file://`` paths of
   this install, ``box`` (boxes, drawn anywhere) or ``package`` (``package://``, unchanged).
 - ``use_sim_time``: log times are then the /clock time, and recording starts at the first /clock
-  (as ``ros2 bag record --use-sim-time``). Discovery runs on a steady timer either way, so a
-  recorder also finds its topics while a lockstep sim's clock stands still.
+  (as ``ros2 bag record --use-sim-time``; also one of time 0, a sim that has just started).
+- ``log_time`` (``receive``): ``receive`` logs a message at the time it is taken, the middleware's
+  receive time (rosbag2's), or with ``use_sim_time`` the /clock time then (which may already be a
+  few steps past the state's own time: the recorder takes a message when its executor gets to it).
+  ``sim`` logs a message whose type begins with a ``std_msgs/Header`` (stamp not 0) or a time (a
+  ``rosgraph_msgs/Clock``) at that stamp, and every other one at the newest /clock time received
+  (read from the serialized /clock messages, without the node's time source, whose deserializing
+  of a 1 kHz clock would slow a recorder down); recording starts at the first /clock. Log times
+  and header stamps are then one clock exactly (the demo's bags). A topic stamped on another clock
+  would have log times on that clock. Discovery runs on a steady timer either way, so a recorder
+  also finds its topics while a lockstep sim's clock stands still.
 
 Every parameter is read-only (:data:`PARAMETER_SPECS`): the file, the selection and the
 subscriptions are set up at start-up, so a change at run time is refused rather than ignored. A
@@ -52,8 +61,8 @@ transport"). A ``queue_depth`` > 0 bounds the memory at the price of such silent
 publisher appearing later with a weaker offer is warned about (its messages cannot be received).
 
 The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
-time is the middleware's receive timestamp and publish time the publisher's source timestamp
-(rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
+time is the middleware's receive timestamp (unless ``use_sim_time`` or ``log_time`` say otherwise)
+and publish time the publisher's source timestamp (rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
 summary and index, report the messages per topic (and any the middleware reported lost) and exit 0;
 after SIGKILL every chunk but the one being filled is readable (see :mod:`kp_promp.ros.bag`).
 
@@ -70,6 +79,7 @@ from __future__ import annotations
 
 import argparse
 import re
+import struct
 import sys
 import time
 from collections import Counter
@@ -85,10 +95,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rclpy.topic_endpoint_info import TopicEndpointInfo
+from rosgraph_msgs.msg import Clock as ClockMessage
 
 from kp_promp.ros.bag import DEFAULT_CHUNK_SIZE, BagWriter, adapt_request_to_offers, message_class
 from kp_promp.ros.node_cli import (ConfigurationError, cli_parameter_overrides, declare_tool_parameters,
@@ -125,6 +136,9 @@ PARAMETER_SPECS: dict[str, Spec] = {
                              read_only=True),
     "tf_divider": Spec(10, "derived /tf of the arm every n-th joint state (1: every one)", low=1, high=100_000,
                        read_only=True),
+    "log_time": Spec("receive", "receive: when the message is taken (receive time, or the /clock time with "
+                                "use_sim_time); sim: at its header stamp if it has one (not 0), else at the newest "
+                                "/clock time", choices=("receive", "sim"), read_only=True),
     "robot_meshes": Spec("file", "mesh URIs of the derived robot_description: file:// paths of this install, "
                                  "boxes, or package:// as in the URDF", choices=MESHES, read_only=True),
 }
@@ -150,6 +164,22 @@ def bag_path(output: str, now: datetime) -> Path:
     return Path(output or ".") / now.strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
 
+#: First field types whose stamp :func:`header_stamp` reads (``rosgraph_msgs/Clock`` begins with a time).
+STAMP_TYPES = ("std_msgs/Header", "builtin_interfaces/Time")
+
+
+def header_stamp(data: bytes) -> int:
+    """The stamp (ns) of a serialized message that begins with a std_msgs/Header or a time; 0 if too short.
+
+    CDR: a 4-byte encapsulation header (its second byte 1 for little endian), then the stamp's
+    ``int32 sec`` and ``uint32 nanosec``.
+    """
+    if len(data) < 12:
+        return 0
+    sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return max(sec * 1_000_000_000 + nanosec, 0)
+
+
 def _is_hidden(topic: str) -> bool:
     return any(part.startswith("_") for part in topic.split("/"))
 
@@ -170,6 +200,15 @@ class McapRecorder(Node):
         self._exclude = re.compile(self.get_parameter("exclude_regex").value or "(?!)")
         self._depth = self.get_parameter("queue_depth").value
         self._use_sim_time = self.get_parameter("use_sim_time").value
+        self._sim_log = self.get_parameter("log_time").value == "sim"
+        self._stamped: set[str] = set()  # recorded topics whose messages begin with a header or a time
+        self._clock_ns = 0  # the newest /clock time (log_time sim)
+        # a first /clock (its time may be 0: a sim that has just started) lets recording begin
+        self._clock_seen = not (self._use_sim_time or self._sim_log)
+        if self._use_sim_time or self._sim_log:
+            self._clock_subscription = self.create_subscription(
+                ClockMessage, "/clock", self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
+                raw=True)
         self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
                                  compression=self.get_parameter("compression").value,
                                  chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
@@ -206,7 +245,7 @@ class McapRecorder(Node):
 
     def _discover(self) -> None:
         """Subscribe to every wanted topic that has publishers and is not recorded yet."""
-        if self._use_sim_time and self.get_clock().now().nanoseconds == 0:
+        if not self._clock_seen:
             self.get_logger().info("use_sim_time is set: waiting for /clock before recording",
                                    throttle_duration_sec=5.0)
             return
@@ -236,6 +275,8 @@ class McapRecorder(Node):
             self._ignore(topic, str(error))
             return
         offers = [info.qos_profile for info in infos]
+        if next(iter(msg_type.get_fields_and_field_types().values()), None) in STAMP_TYPES:
+            self._stamped.add(topic)
         self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
         qos = adapt_request_to_offers(offers, self._depth)
         self._recorded[topic] = self.create_subscription(
@@ -264,11 +305,21 @@ class McapRecorder(Node):
 
     # messages --------------------------------------------------------------------------------
 
+    def _on_clock(self, data: bytes) -> None:
+        self._clock_seen = True
+        if self._sim_log:
+            self._clock_ns = header_stamp(data)
+        else:
+            self.destroy_subscription(self._clock_subscription)  # the node's time source keeps the clock
+
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
-        received = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
-        self._writer.write(topic, data, received, info["source_timestamp"])
+        if self._sim_log:
+            logged = (header_stamp(data) if topic in self._stamped else 0) or self._clock_ns
+        else:
+            logged = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
+        self._writer.write(topic, data, logged, info["source_timestamp"])
         if self._derived is not None and topic in self._derived.inputs:
-            self._derived.on_message(topic, data, received)
+            self._derived.on_message(topic, data, logged)
 
     def _on_lost(self, topic: str, event) -> None:
         self._lost[topic] += event.total_count_change
