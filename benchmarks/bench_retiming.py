@@ -59,9 +59,11 @@ def handover_run(retiming: bool) -> tuple[np.ndarray, SkillController]:
                                                                         ["/kp_controller/events"])])[0]["stamp"]
     for topic, message, _ in read_messages(ROOT / "bags" / "handover.mcap", ["/joint_states", "/drill/pose"]):
         if topic == "/drill/pose":
-            drill.update(frame_pose_from_msg(message, "drill"), stamp_seconds(message.header))
-            if skill is not None:
-                skill.set_frames({"drill": drill.pose})
+            pose, stamp = frame_pose_from_msg(message, "drill"), stamp_seconds(message.header)
+            if skill is None:  # idle: taken as it comes, filtered during the run (as kp_controller does)
+                drill.restart(pose, stamp)
+            else:
+                skill.set_frames({"drill": drill.update(pose, stamp)})
             continue
         state = _arm_state(message, stamp_seconds(message.header))
         reset = reset or state.stamp == start

@@ -132,8 +132,13 @@ class PoseFilter:
     def update(self, pose: Pose, stamp: float) -> Pose:
         """Filter a new sample taken at ``stamp`` (s); returns the filtered pose."""
         if self.pose is None or self.time_constant == 0.0 or stamp < self.stamp:
-            self.pose, self.stamp = pose, stamp
-        elif stamp > self.stamp:
+            return self.restart(pose, stamp)
+        if stamp > self.stamp:
             alpha = 1.0 - np.exp(-(stamp - self.stamp) / self.time_constant)
             self.pose, self.stamp = interpolate(self.pose, pose, alpha), stamp
         return self.pose
+
+    def restart(self, pose: Pose, stamp: float) -> Pose:
+        """Forget the history: the filter starts again from ``pose`` taken at ``stamp`` (s)."""
+        self.pose, self.stamp = pose, stamp
+        return pose

@@ -176,7 +176,8 @@ def run_start() -> float:
 def commands_in_process(stream, perturb=lambda values: values) -> np.ndarray:
     """The handover's commands (n, 7) from the core alone, fed as the node feeds it.
 
-    Poses are filtered and fused in log order; the run starts at the first joint state stamped as
+    Poses are taken as they come before the run, filtered and fused in log order during it; the run
+    starts at the first joint state stamped as
     the run's ``started`` event (the sim's reset) once a drill pose is in, and each state with a
     newer stamp is one cycle, its ``q`` and ``dq`` passed through ``perturb`` first.
     """
@@ -185,9 +186,11 @@ def commands_in_process(stream, perturb=lambda values: values) -> np.ndarray:
     start = run_start()
     for topic, message in stream:
         if topic == "/drill/pose":
-            drill.update(frame_pose_from_msg(message, "drill"), stamp_seconds(message.header))
-            if skill is not None:
-                skill.set_frames({"drill": drill.pose})
+            pose, stamp = frame_pose_from_msg(message, "drill"), stamp_seconds(message.header)
+            if skill is None:  # idle: taken as it comes, filtered during the run (as kp_controller does)
+                drill.restart(pose, stamp)
+            else:
+                skill.set_frames({"drill": drill.update(pose, stamp)})
             continue
         state = arm_state(message)
         reset = reset or state.stamp == start

@@ -163,3 +163,33 @@ def test_the_controller_follows_the_plate_the_sim_drags(ros, launch, model):
     assert moved_by(1e-5) <= departed <= moved_by(1e-3) + 0.010, (moved_by(1e-5), moved_by(1e-3), departed)
     assert max(error for _, error in errors) > 0.01  # the plate moved by cm, and the reference with it
     assert controller.alive() and sim.alive()
+
+
+def test_a_run_starts_from_where_a_reset_put_the_plate(ros, launch, model):
+    """Idle, kp_controller takes each plate pose as it comes (its low-pass filter, 0.1 s by default, smooths
+    during a run only): after the sim's reset put the plate elsewhere (the sim's clock runs on, so time
+    going back cannot tell), ``~/start`` conditions on the new place, not on a pose filtered towards it."""
+    from test_sim_robustness import set_parameter
+    launch("sim_bridge", "--ros-args", "-p", "mode:=lockstep", "-p", "scenario:=plate5")
+    controller = launch("kp_controller", "--ros-args", "-p", "frames:=[plate]", "-p", "joint_state_timeout:=2.0")
+    events, plates = [], []
+    ros.node.create_subscription(String, "/kp_controller/events", lambda m: events.append(json.loads(m.data)),
+                                 RELIABLE)
+    ros.node.create_subscription(PoseStamped, "/plate/pose", plates.append, RELIABLE)
+    ros.node.create_publisher(String, "/kp_learner/model", LATCHED).publish(String(data=model.to_json()))
+    driver = LockstepDriver(ros.node, lambda state: np.zeros(7))
+    driver.wait_for_sim(ros.executor)
+    driver.run(ros.executor, steps=300)  # 0.3 s of sim time: the plate's poses at plate5, filtered while idle too
+    assert ros.spin_until(lambda: plates and "model received" in controller.output(), 30), controller.output()
+    assert set_parameter(ros, "scenario", "plate9").successful
+    assert ros.call(Trigger, "/sim_bridge/reset").success
+    moved = len(plates)
+    driver.run(ros.executor, steps=100)  # about three camera poses at the new place
+    # the controller has the first of them once this process has the second (both sent alike, 33 ms apart)
+    assert ros.spin_until(lambda: len(plates) >= moved + 2, 20)
+    assert (plates[-1].pose.position.x, plates[-1].pose.position.y) == pytest.approx((0.53, -0.06), abs=1e-3)
+    assert ros.spin_until(lambda: ros.call(Trigger, "/kp_controller/start").success, 20), controller.output()
+    started = next(e for e in events if e["event"] == "started")
+    # filtered from plate5 (15 cm away) the context would lie 5-10 cm short of the new place
+    np.testing.assert_allclose(started["context"], [0.53, -0.06], atol=2e-3)
+    ros.call(Trigger, "/kp_controller/stop")

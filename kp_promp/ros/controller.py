@@ -35,7 +35,10 @@ state came for ``joint_state_timeout`` (steady clock), or when no command could 
 refused state, a non-finite result) for that long, reported once per reason as a ``refused``
 event. An object pose whose stamp is more than ``object_pose_timeout`` behind the latest joint
 state's is kept and reported once (stamps, not the wall clock: a lockstep sim's time stands
-still while it waits); poses are ignored while the gripper holds the object.
+still while it waits); poses are ignored while the gripper holds the object. The low-pass filter
+of the poses (``pose_filter_time_constant``) smooths them during a run only: while idle each pose
+is taken as it comes, so a run starts from where the object is now, also after a sim's reset put
+it elsewhere (the sim's clock runs on across a reset, so time going back cannot tell).
 
 Task context (eq. 5, :mod:`kp_promp.context`): a model whose context names components of object
 poses (``context_names``, e.g. ``plate.x``) is conditioned on them live: ``~/start`` reads them
@@ -360,7 +363,10 @@ class ControllerNode(Node):
             self._log.warn(f"pose_{name}", f"ignored a pose of {name}: {error}")
             return
         stamp = stamp_seconds(message.header)
-        self._filters[name].update(pose, stamp)
+        if self.skill is None:
+            self._filters[name].restart(pose, stamp)  # idle: the object where it is now (module docstring)
+        else:
+            self._filters[name].update(pose, stamp)
         self._stale_reported.discard(name)
         if self.skill is not None:
             try:
