@@ -52,14 +52,14 @@ srv ``~/reset``         std_srvs/Trigger: back to the ``scenario``, ``seed`` and
                         scene (refused while the viewer is open). Sim time runs on: the scene
                         restarts one control period after the current time (see "One clock" below).
 
-One clock: sim time starts at 0 with the node and never goes back while it lives, across
-``~/reset`` (also one that builds another task's scene: the new scene takes the clock on) and
-divergences: every stamp and ``/clock`` run on, the state after a reset has a new stamp (one
-control period on; a republished state keeps its stamp, a new state never does), so a bag recorded with ``use_sim_time:=true`` over several resets has
-monotonic log times equal to the header stamps. What happens within a scenario (the pusher's
-push, the camera's captures, the ground-truth rate) is timed from its reset, so the same seed and
-commands give the same run after a reset as from a fresh node (to the rounding of the time:
-its stamps are shifted by the reset's time).
+One clock: sim time starts at 0 with the node and never goes back while it lives, across ``~/reset``
+(also one that builds another task's scene: the new scene takes the clock on) and divergences: every
+stamp and ``/clock`` run on, the state after a reset has a new stamp (one control period on; a
+republished state keeps its stamp, a new state never does), so a bag recorded over several resets
+with ``mcap_recorder``'s ``log_time:=sim`` has monotonic log times equal to the header stamps. What
+happens within a scenario (the pusher's push, the camera's captures, the ground-truth rate) is timed
+from its reset, so the same seed and commands give the same run after a reset as from a fresh node
+(to the rounding of the time: its stamps are shifted by the reset's time).
 
 Divergence: if the physics diverges anyway (MuJoCo's bad-state warnings, see
 :mod:`sim_bridge.sim`), the scene restarts at the scenario's start with the clock running on,
@@ -75,14 +75,15 @@ applies at once. Bad values are refused with the reason; at start-up with a one-
 
 Modes (parameter ``mode``)
 --------------------------
-``lockstep``: physics advances one control period per valid effort command, then publishes
-the new state, in the command's callback; with the same seed and commands a run from a fresh node is
-bit-identical (after a reset: the same to rounding, see "One clock"). While no command arrives, the current state is republished every
-``lockstep_republish_period`` s (wall) with an unchanged stamp, so a controller that starts
-late finds a state to answer (a controller answers each stamp once). Teaching rule: while
-hand wrenches arrive and no effort command has come for ``lockstep_idle_timeout`` s (wall),
-the sim runs in real time with zero torque, so the hand can move the arm; the next command
-returns to strict lockstep. Without hand wrenches and commands time stands still.
+``lockstep``: physics advances one control period per valid effort command, then publishes the new
+state, in the command's callback; with the same seed and commands a run from a fresh node is
+bit-identical (after a reset: the same to rounding, see "One clock"). While no command arrives, the
+current state is republished every ``lockstep_republish_period`` s (wall) with an unchanged stamp,
+so a controller that starts late finds a state to answer (a controller answers each stamp once).
+Teaching rule: while hand wrenches arrive and no effort command has come for
+``lockstep_idle_timeout`` s (wall), the sim runs in real time with zero torque, so the hand can move
+the arm; the next command returns to strict lockstep. Without hand wrenches and commands time stands
+still.
 
 ``realtime``: a thread steps the physics on the wall clock and holds the last command. It logs
 the real-time factor and overruns every ``report_period`` s. Communication watchdog, as on the

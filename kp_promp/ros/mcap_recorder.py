@@ -62,9 +62,10 @@ publisher appearing later with a weaker offer is warned about (its messages cann
 
 The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
 time is the middleware's receive timestamp (unless ``use_sim_time`` or ``log_time`` say otherwise)
-and publish time the publisher's source timestamp (rosbag2 Jazzy). SIGINT and SIGTERM stop recording, write what had arrived, close the file with its
-summary and index, report the messages per topic (and any the middleware reported lost) and exit 0;
-after SIGKILL every chunk but the one being filled is readable (see :mod:`kp_promp.ros.bag`).
+and publish time the publisher's source timestamp (rosbag2 Jazzy). SIGINT and SIGTERM stop
+recording, write what had arrived, close the file with its summary and index, report the messages
+per topic (and any the middleware reported lost) and exit 0; after SIGKILL every chunk but the one
+being filled is readable (see :mod:`kp_promp.ros.bag`).
 
 From Python, in the caller's own context and executor::
 
