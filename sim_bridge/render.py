@@ -23,7 +23,7 @@ import sys
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import mujoco
 from numpy.typing import NDArray
@@ -206,35 +206,34 @@ def render_pusher(path: Path, width: int = 480, height: int = 320, fps: float = 
     return save_gif(recorder.frames, path, fps)
 
 
-def render_peg(path: Path, width: int = 480, height: int = 320, fps: float = 10.0) -> Path:
-    """The first shoved peg-in-hole trial of the README's table (``pegtest1``, seed 0), rendered as it runs."""
-    from sim_bridge.peg_trials import learn_peg_model, run_trial  # the learned skill: only for this picture
+def _render_as_it_runs(run: Callable[[Callable[[PandaScene], None]], object], path: Path, width: int, height: int,
+                       fps: float, camera: str) -> Path:
+    """A GIF of ``run(observe)``, which calls ``observe(scene)`` as the scene steps (rendering from the first)."""
     recorder = None
     with contextlib.ExitStack() as stack:
         def capture(scene: PandaScene) -> None:
             nonlocal recorder
             if recorder is None:
-                recorder = FrameRecorder(stack.enter_context(SceneRenderer(scene, width, height, "peg_in_hole")), fps)
+                recorder = FrameRecorder(stack.enter_context(SceneRenderer(scene, width, height, camera)), fps)
             recorder.capture()
 
-        run_trial(learn_peg_model(), "pegtest1", 0, observe=capture)
+        run(capture)
     return save_gif(recorder.frames, path, fps)
+
+
+def render_peg(path: Path, width: int = 480, height: int = 320, fps: float = 10.0) -> Path:
+    """The first shoved peg-in-hole trial of the README's table (``pegtest1``, seed 0), rendered as it runs."""
+    from sim_bridge.peg_trials import learn_peg_model, run_trial  # the learned skill: only for this picture
+    return _render_as_it_runs(lambda observe: run_trial(learn_peg_model(), "pegtest1", 0, observe=observe),
+                              path, width, height, fps, "peg_in_hole")
 
 
 def render_plate(path: Path, width: int = 400, height: int = 270, fps: float = 5.0) -> Path:
     """A plate-pushing session of the README (seed 0: a drag, then a nudge mid-push), rendered as it runs."""
     from sim_bridge.plate_trials import learn_plate_model, run_session  # the learned skill: only for this picture
-    recorder = None
-    with contextlib.ExitStack() as stack:
-        def capture(scene: PandaScene) -> None:
-            nonlocal recorder
-            if recorder is None:
-                recorder = FrameRecorder(stack.enter_context(SceneRenderer(scene, width, height, "plate_pushing")),
-                                         fps)
-            recorder.capture()
-
-        run_session(learn_plate_model(), seed=0, disturbances=2, observe=capture)
-    return save_gif(recorder.frames, path, fps)
+    return _render_as_it_runs(lambda observe: run_session(learn_plate_model(), seed=0, disturbances=2,
+                                                          observe=observe),
+                              path, width, height, fps, "plate_pushing")
 
 
 def main(argv: list[str] | None = None) -> int:
