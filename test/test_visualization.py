@@ -174,7 +174,7 @@ def check_scene(messages) -> None:
         assert marker.type == viz.CUBE
         assert marker.header.frame_id == ("drill" if marker.ns == "drill" else "panda_link0")
         assert marker.frame_locked == (marker.ns == "drill")
-    assert len(markers) == len(viz.SCENE_BOXES)
+    assert len(markers) == len(viz.SCENES["drill"].parts)
 
 
 def check_bag_draws_in_foxglove(path: Path) -> dict:
@@ -303,7 +303,7 @@ def test_scene_boxes_are_the_sims_geometry():
 
     from sim_bridge.model import build_model
     model = build_model()
-    for box in viz.SCENE_BOXES:
+    for box in viz.SCENES["drill"].parts:
         geom = model.geom(box.name)
         body = model.body(int(geom.bodyid[0]))
         assert np.allclose(geom.size, box.half_size, atol=1e-12), box.name

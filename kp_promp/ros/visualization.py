@@ -13,8 +13,13 @@ standard types with ``ros2msg`` schemas. Topics are those of the recorder's name
   frame (``panda_link0``).
 - ``/tf_static`` (TFMessage, latched: reliable, transient local, keep last 1): the URDF's fixed joints.
 - ``ns/robot_description`` (std_msgs/msg/String, latched): the URDF (:func:`robot_description`).
-- ``ns/kp_viz/scene`` (visualization_msgs/msg/MarkerArray, latched): the table, the boxes T1 and T2
-  (in ``panda_link0``) and the drill's parts (in the ``drill`` frame, frame-locked).
+- ``ns/kp_viz/scene`` (visualization_msgs/msg/MarkerArray, latched): the sim's objects of one task
+  (:data:`SCENES`, ``scene``): in every one the table and the boxes T1 and T2 (in ``panda_link0``);
+  ``drill``: the drill's parts (in the ``drill`` frame); ``peg_in_hole``: the hole block as the
+  sim's boxes around its hole, the wall, the peg (a cylinder with hemispherical ends in
+  ``panda_hand_tcp``); ``plate_pushing``: the plate (a cylinder in the ``plate`` frame) and, flat
+  on the table, the target's success radius. Parts in a frame other than ``panda_link0`` are
+  frame-locked.
 - ``ns/kp_viz/model`` (MarkerArray, latched): from ``ns/kp_learner/model`` and the frames' poses,
   the key positions (coloured by gripper state, numbered), their 2-sigma ellipsoids, the mean path
   and its 2-sigma tube (eq. 5: :meth:`kp_promp.model.KPModel.trajectory_distribution`).
@@ -89,8 +94,8 @@ from kp_promp.ros.bag.definitions import DefinitionNotFoundError, _interface_fil
 from kp_promp.ros.common import LATCHED, RELIABLE
 from kp_promp.transforms import Pose
 
-__all__ = ["BagSink", "DerivedChannels", "MESHES", "SCENE_BOXES", "SceneBox", "derived_topics", "encode", "mesh_file",
-           "rihs01", "robot_description", "sigma_tube", "tf_message_type_hash"]
+__all__ = ["BagSink", "DerivedChannels", "MESHES", "SCENES", "Scene", "ScenePart", "derived_topics", "encode",
+           "mesh_file", "rihs01", "robot_description", "scene_named", "sigma_tube", "tf_message_type_hash"]
 
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
@@ -103,7 +108,7 @@ TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Reli
                     durability=DurabilityPolicy.VOLATILE)
 
 # the Marker constants of visualization_msgs/msg/Marker
-CUBE, SPHERE, LINE_STRIP, TEXT, TRIANGLE_LIST = 1, 2, 4, 9, 11
+CUBE, SPHERE, CYLINDER, LINE_STRIP, TEXT, TRIANGLE_LIST = 1, 2, 3, 4, 9, 11
 DELETEALL = 3
 OPEN_COLOR, CLOSED_COLOR = (0.20, 0.75, 0.30, 1.0), (0.85, 0.20, 0.20, 1.0)
 #: The ways :func:`robot_description` names the meshes.
@@ -117,11 +122,18 @@ def derived_topics(ns: str = "") -> dict[str, str]:
             "key_positions": f"{ns}/kp_viz/key_positions", "tracking_error": f"{ns}/kp_viz/tracking_error"}
 
 
-# -- the scene ------------------------------------------------------------------------------
+# -- the scenes -----------------------------------------------------------------------------
 
 @dataclass(frozen=True)
-class SceneBox:
-    """A box of the scene: ``center`` and ``half_size`` (m) in ``frame``, an RGBA colour."""
+class ScenePart:
+    """A solid of a scene, drawn as one marker of ``kind`` (CUBE, CYLINDER or SPHERE) in ``frame``.
+
+    ``center`` (m) and ``orientation`` (quaternion x, y, z, w) of the solid in ``frame``;
+    ``half_size`` (m): a box's half extents, a cylinder's ``(radius, radius, half height)`` (its
+    axis along its z), a sphere's ``(radius,) * 3``; an RGBA colour. ``name`` is the sim's geom it
+    draws (test/test_visualization.py checks it against the MuJoCo model), or names a drawing
+    that is no geom (the plate's target).
+    """
 
     ns: str
     name: str
@@ -129,11 +141,22 @@ class SceneBox:
     center: tuple[float, float, float]
     half_size: tuple[float, float, float]
     color: tuple[float, float, float, float]
+    kind: int = CUBE
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What ``kp_viz/scene`` draws of one task: its ``parts``, and the task ``frames`` they need a pose of
+    (``<frame>/pose`` becomes that frame's transform; the arm's frames come from the joint states)."""
+
+    parts: tuple[ScenePart, ...]
+    frames: tuple[str, ...]
 
 
 def _box_walls(name: str, center: tuple[float, float], color: tuple[float, ...], inner_half: float = 0.12,
                wall_height: float = 0.08, wall_thickness: float = 0.008,
-               floor_thickness: float = 0.005) -> list[SceneBox]:
+               floor_thickness: float = 0.005) -> list[ScenePart]:
     outer, half_t, half_h = inner_half + wall_thickness, wall_thickness / 2, wall_height / 2
     x, y = center
     parts = {"x+": ((half_t, outer, half_h), (inner_half + half_t, 0.0, half_h)),
@@ -141,24 +164,126 @@ def _box_walls(name: str, center: tuple[float, float], color: tuple[float, ...],
              "y+": ((outer, half_t, half_h), (0.0, inner_half + half_t, half_h)),
              "y-": ((outer, half_t, half_h), (0.0, -inner_half - half_t, half_h)),
              "floor": ((inner_half, inner_half, floor_thickness / 2), (0.0, 0.0, floor_thickness / 2))}
-    return [SceneBox("boxes", f"box_{name}_{part}", BASE_FRAME, (x + dx, y + dy, dz), size, tuple(color))
+    return [ScenePart("boxes", f"box_{name}_{part}", BASE_FRAME, (x + dx, y + dy, dz), size, tuple(color))
             for part, (size, (dx, dy, dz)) in parts.items()]
 
 
+#: The lab every task runs in (sim_bridge/model.py): the table top (at z = 0) and the boxes T1 and T2.
+_LAB = (ScenePart("table", "table", BASE_FRAME, (0.35, 0.0, -0.02), (0.65, 0.85, 0.02), (0.72, 0.58, 0.42, 1.0)),
+        *_box_walls("T1", (0.30, 0.45), (0.25, 0.45, 0.75, 1.0)),
+        *_box_walls("T2", (0.60, 0.40), (0.30, 0.62, 0.38, 1.0)))
+
 _DRILL_COLOR, _DRILL_DARK = (0.85, 0.45, 0.08, 1.0), (0.1, 0.1, 0.1, 1.0)
-#: The objects as sim_bridge builds them (sim_bridge/scenarios.py, sim_bridge/model.py): the table top,
-#: the boxes T1 and T2, the drill's four parts in the drill frame (the pusher, driven by the sim's
-#: script, publishes no pose and is not drawn). kp_promp.ros may not import the sim, so the numbers are
-#: repeated here; test/test_visualization.py checks them against the sim's MuJoCo model.
-SCENE_BOXES: tuple[SceneBox, ...] = (
-    SceneBox("table", "table", BASE_FRAME, (0.35, 0.0, -0.02), (0.65, 0.85, 0.02), (0.72, 0.58, 0.42, 1.0)),
-    *_box_walls("T1", (0.30, 0.45), (0.25, 0.45, 0.75, 1.0)),
-    *_box_walls("T2", (0.60, 0.40), (0.30, 0.62, 0.38, 1.0)),
-    SceneBox("drill", "drill_base", "drill", (0.0, 0.0, 0.020), (0.045, 0.035, 0.020), _DRILL_DARK),
-    SceneBox("drill", "drill_handle", "drill", (0.0, 0.0, 0.090), (0.020, 0.017, 0.050), _DRILL_COLOR),
-    SceneBox("drill", "drill_barrel", "drill", (0.040, 0.0, 0.170), (0.090, 0.025, 0.030), _DRILL_COLOR),
-    SceneBox("drill", "drill_chuck", "drill", (0.145, 0.0, 0.170), (0.015, 0.012, 0.012), (0.25, 0.25, 0.25, 1.0)),
+#: The drill's four parts in the drill frame (sim_bridge/scenarios.py); the pusher, driven by the sim's
+#: script, publishes no pose and is not drawn.
+_DRILL = (
+    ScenePart("drill", "drill_base", "drill", (0.0, 0.0, 0.020), (0.045, 0.035, 0.020), _DRILL_DARK),
+    ScenePart("drill", "drill_handle", "drill", (0.0, 0.0, 0.090), (0.020, 0.017, 0.050), _DRILL_COLOR),
+    ScenePart("drill", "drill_barrel", "drill", (0.040, 0.0, 0.170), (0.090, 0.025, 0.030), _DRILL_COLOR),
+    ScenePart("drill", "drill_chuck", "drill", (0.145, 0.0, 0.170), (0.015, 0.012, 0.012), (0.25, 0.25, 0.25, 1.0)),
 )
+
+# peg-in-hole (sim_bridge/peg_in_hole.py)
+_HOLE_CENTER, _HOLE_SIDES, _HOLE_RADIUS, _HOLE_DEPTH, _CHAMFER = (0.56, -0.33), 24, 0.0104, 0.030, 0.0025
+_BLOCK_TOP, _BLOCK_HALF, _RING_THICKNESS = 0.060, 0.040, 0.010
+_BLOCK_COLOR = (0.35, 0.38, 0.42, 1.0)
+_PEG_RADIUS, _PEG_LENGTH, _PEG_TIP_IN_TCP = 0.010, 0.100, 0.07
+
+
+def _z_turn(angle: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2))
+
+
+def _hole_part(name: str, center: Sequence[float], half_size: Sequence[float],
+               orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> ScenePart:
+    x, y = _HOLE_CENTER
+    return ScenePart("hole_block", name, BASE_FRAME, (x + center[0], y + center[1], center[2]),
+                     tuple(float(h) for h in half_size), _BLOCK_COLOR, orientation=tuple(float(q) for q in orientation))
+
+
+def _hole_ring(name: str, radius: float, thickness: float, bottom: float, height: float) -> list[ScenePart]:
+    """The boxes whose inner faces are the sides of a prism of inscribed ``radius`` (the sim's ``_ring``)."""
+    half_t, half_h = thickness / 2, height / 2
+    half_w = (radius + thickness) * math.tan(math.pi / _HOLE_SIDES) * 1.05
+    angles = 2 * math.pi * np.arange(_HOLE_SIDES) / _HOLE_SIDES
+    return [_hole_part(f"{name}{k}", ((radius + half_t) * math.cos(a), (radius + half_t) * math.sin(a), bottom + half_h),
+                       (half_t, half_w, half_h), _z_turn(a)) for k, a in enumerate(angles)]
+
+
+def _hole_block() -> list[ScenePart]:
+    """The hole block as the sim builds it: a base under the hole, the hole's wall and rim (rings of boxes
+    whose inner faces make the 24-sided hole), the chamfer's 45 degree faces and four outer walls. The
+    hole shows as the gap these leave: a blind hole of radius 10.4 mm, 30 mm deep."""
+    bottom, wall = _BLOCK_TOP - _HOLE_DEPTH, _HOLE_DEPTH - _CHAMFER
+    parts = [_hole_part("hole_base", (0.0, 0.0, bottom / 2), (_BLOCK_HALF, _BLOCK_HALF, bottom / 2)),
+             *_hole_ring("hole_wall", _HOLE_RADIUS, _RING_THICKNESS, bottom, wall),
+             *_hole_ring("hole_rim", _HOLE_RADIUS + _CHAMFER, _RING_THICKNESS - _CHAMFER, bottom + wall, _CHAMFER)]
+    half_t, half_slope = 0.0015, _CHAMFER / math.sqrt(2.0)
+    radius = _HOLE_RADIUS + _CHAMFER / 2 + half_t / math.sqrt(2.0)
+    height = _BLOCK_TOP - _CHAMFER / 2 - half_t / math.sqrt(2.0)
+    half_w = (_HOLE_RADIUS + _CHAMFER) * math.tan(math.pi / _HOLE_SIDES) * 1.05
+    tilt = (0.0, math.sin(math.pi / 8), 0.0, math.cos(math.pi / 8))  # 45 degrees about y
+    for k, a in enumerate(2 * math.pi * np.arange(_HOLE_SIDES) / _HOLE_SIDES):
+        # the sim's Rotation.from_euler("zy", [a, pi / 4]): extrinsic, the turn about z first
+        parts.append(_hole_part(f"hole_chamfer{k}", (radius * math.cos(a), radius * math.sin(a), height),
+                                (half_t, half_w, half_slope), quat.multiply(tilt, _z_turn(a))))
+    inner = _HOLE_RADIUS + _CHAMFER + 0.001
+    half_x, half_h = (_BLOCK_HALF - inner) / 2, _HOLE_DEPTH / 2
+    for side, size, center in (("x+", (half_x, _BLOCK_HALF, half_h), (inner + half_x, 0.0, bottom + half_h)),
+                               ("x-", (half_x, _BLOCK_HALF, half_h), (-inner - half_x, 0.0, bottom + half_h)),
+                               ("y+", (inner, half_x, half_h), (0.0, inner + half_x, bottom + half_h)),
+                               ("y-", (inner, half_x, half_h), (0.0, -inner - half_x, bottom + half_h))):
+        parts.append(_hole_part(f"hole_side{side}", center, size))
+    return parts
+
+
+_PEG_COLOR = (0.72, 0.74, 0.78, 1.0)
+_PEG_HALF = _PEG_LENGTH / 2 - _PEG_RADIUS  # half the length of the capsule's cylinder
+_PEG_CENTER = _PEG_TIP_IN_TCP - _PEG_LENGTH / 2  # along the TCP's z
+#: The peg welded to the hand (a capsule in the sim: a cylinder and its two hemispherical ends), in the
+#: TCP frame, which /tf has from the joint states; the wall between the start area and the hole.
+_PEG_IN_HOLE = (
+    *_hole_block(),
+    ScenePart("obstacle", "obstacle", BASE_FRAME, (0.50, -0.13, 0.140), (0.200, 0.010, 0.140), (0.80, 0.22, 0.18, 1.0)),
+    ScenePart("peg", "peg", "panda_hand_tcp", (0.0, 0.0, _PEG_CENTER), (_PEG_RADIUS, _PEG_RADIUS, _PEG_HALF),
+              _PEG_COLOR, CYLINDER),
+    *(ScenePart("peg", f"peg_{end}", "panda_hand_tcp", (0.0, 0.0, _PEG_CENTER + sign * _PEG_HALF),
+                (_PEG_RADIUS,) * 3, _PEG_COLOR, SPHERE) for end, sign in (("tip", 1), ("end", -1))),
+)
+
+# plate pushing (sim_bridge/plate_pushing.py, sim_bridge/plate_trials.py)
+_PLATE_RADIUS, _PLATE_HEIGHT, _PLATE_CENTRE, _SUCCESS_RADIUS = 0.100, 0.015, (0.55, 0.0), 0.03
+_MARK = 0.004  # radius of the centre marks (m)
+#: The plate in its frame (translucent: the target under it shows through), a mark at its centre, and
+#: flat on the table the target: the success radius around the centre the skill pushes the plate to.
+_PLATE_PUSHING = (
+    ScenePart("plate", "plate", "plate", (0.0, 0.0, 0.0), (_PLATE_RADIUS, _PLATE_RADIUS, _PLATE_HEIGHT / 2),
+              (0.93, 0.93, 0.88, 0.8), CYLINDER),
+    ScenePart("plate", "plate_centre", "plate", (0.0, 0.0, _PLATE_HEIGHT / 2 + 0.0005), (_MARK, _MARK, 0.0005),
+              (0.2, 0.2, 0.2, 1.0), CYLINDER),
+    ScenePart("target", "success_radius", BASE_FRAME, (*_PLATE_CENTRE, 0.0005), (_SUCCESS_RADIUS, _SUCCESS_RADIUS,
+                                                                                 0.0005), (0.2, 0.8, 0.3, 0.6),
+              CYLINDER),
+    ScenePart("target", "target_centre", BASE_FRAME, (*_PLATE_CENTRE, 0.0010), (_MARK, _MARK, 0.0010),
+              (0.1, 0.4, 0.15, 1.0), CYLINDER),
+)
+
+#: Scene name -> what ``kp_viz/scene`` draws: the sim's tasks (sim_bridge/tasks.py), each in the lab (the
+#: table, the boxes T1 and T2). In the peg and plate scenes the sim parks the drill out of reach: not
+#: drawn. kp_promp.ros may not import the sim, so the numbers are repeated here; test/test_visualization.py
+#: checks every part against the sim's MuJoCo model.
+SCENES: dict[str, Scene] = {
+    "drill": Scene((*_LAB, *_DRILL), ("drill",)),
+    "peg_in_hole": Scene((*_LAB, *_PEG_IN_HOLE), ()),
+    "plate_pushing": Scene((*_LAB, *_PLATE_PUSHING), ("plate",)),
+}
+
+
+def scene_named(name: str) -> Scene:
+    """The scene called ``name``; ``ValueError`` naming the known ones for any other."""
+    if name not in SCENES:
+        raise ValueError(f"scene must be one of {', '.join(SCENES)}, not {name!r}")
+    return SCENES[name]
 
 
 # -- messages (plain data, mcap_ros2's CDR encoder) -------------------------------------------
@@ -485,7 +610,11 @@ class DerivedChannels:
         ``/tf`` of the arm every n-th joint state of a new stamp (1: at the joint-state rate;
         10: 100 Hz of the 1 kHz sim, as the controller's reference).
     frames : sequence of str
-        Task frames whose ``ns/<frame>/pose`` becomes a transform to the frame ``<frame>``.
+        Task frames whose ``ns/<frame>/pose`` becomes a transform to the frame ``<frame>``; the
+        scene's frames (:attr:`Scene.frames`) are added to them (:attr:`frames`).
+    scene : str
+        What ``kp_viz/scene`` draws: a name of :data:`SCENES` (``drill``, ``peg_in_hole``,
+        ``plate_pushing``, the sim's tasks); another is a ``ValueError`` naming them.
     meshes : {"file", "box", "package"}
         Mesh URIs of ``robot_description`` (:func:`robot_description`).
     static_period : float
@@ -503,11 +632,12 @@ class DerivedChannels:
     def __init__(self, sink: Any, *, logger: Any = None, ns: str = "", tf_divider: int = 10,
                  frames: Sequence[str] = ("drill",), meshes: str = "file", static_period: float = 10.0,
                  model_period: float = 0.5, model_distance: float = 0.01, model_angle: float = 0.05,
-                 path_samples: int = 60, tube_sides: int = 12):
+                 path_samples: int = 60, tube_sides: int = 12, scene: str = "drill"):
         if tf_divider < 1:
             raise ValueError(f"tf_divider must be >= 1, got {tf_divider}")
         if ns and (not ns.startswith("/") or ns.endswith("/")):
             raise ValueError(f"ns must be empty or /name, got {ns!r}")
+        self.scene = scene_named(scene)
         self.sink = sink
         self._log = _Throttle(logger)
         self.tf_divider = int(tf_divider)
@@ -516,7 +646,9 @@ class DerivedChannels:
                         f"{ns}/kp_recorder/key_positions": self._on_keys,
                         f"{ns}/kp_controller/reference": self._on_reference,
                         f"{ns}/kp_controller/events": self._on_event}
-        self._pose_topics = {f"{ns}/{frame}/pose": frame for frame in frames}
+        #: The task frames it makes transforms of: ``frames`` and the scene's.
+        self.frames: tuple[str, ...] = tuple(dict.fromkeys([*frames, *self.scene.frames]))
+        self._pose_topics = {f"{ns}/{frame}/pose": frame for frame in self.frames}
         self.description = robot_description(meshes)
         self._joints, self._fixed, self._transforms = link_kinematics()
         self._robot: PandaModel | None = None
@@ -568,12 +700,11 @@ class DerivedChannels:
         self._write("scene", MARKER_ARRAY, LATCHED, lambda: self._scene_markers(log_time), log_time)
         self._static_written = log_time
 
-    @staticmethod
-    def _scene_markers(stamp: int) -> bytes:
-        markers = [_marker(box.ns, k, CUBE, box.frame, stamp, position=box.center,
-                           scale=tuple(2 * h for h in box.half_size), color=box.color,
-                           frame_locked=box.frame != BASE_FRAME)
-                   for k, box in enumerate(SCENE_BOXES)]
+    def _scene_markers(self, stamp: int) -> bytes:
+        markers = [_marker(part.ns, k, part.kind, part.frame, stamp, position=part.center,
+                           orientation=part.orientation, scale=tuple(2 * h for h in part.half_size),
+                           color=part.color, frame_locked=part.frame != BASE_FRAME)
+                   for k, part in enumerate(self.scene.parts)]
         return _marker_array(markers, stamp)
 
     # -- input -------------------------------------------------------------------------------
