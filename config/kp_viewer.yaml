@@ -16,5 +16,6 @@ kp_viewer:
                "kp_recorder/discard_demo", "kp_learner/learn", "kp_controller/start", "kp_controller/stop"]
     tf_divider: 10               # /tf of the arm every n-th joint state, 1 .. 100000
     meshes: "package"            # package (served by the viewer) | file (file:// paths) | box
+    scene: "drill"               # the objects of kp_viz/scene: drill | peg_in_hole | plate_pushing; adds its frames
     service_timeout: 10.0        # s a forwarded call waits for the ROS service's answer, (0, 3600]
     use_sim_time: false          # true with the sim: log times and Foxglove's clock are the sim's /clock

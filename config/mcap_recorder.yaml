@@ -22,3 +22,4 @@ mcap_recorder:
     derived_channels: true
     tf_divider: 10               # derived /tf of the arm every n-th joint state, 1 .. 100000
     robot_meshes: "file"         # file (file:// paths of this install) | box (boxes, drawn anywhere) | package
+    scene: "drill"               # the objects of kp_viz/scene: drill | peg_in_hole | plate_pushing (the sim's task)

@@ -164,17 +164,21 @@ def check_description(messages, channels) -> None:
     assert (offer["durability"], offer["depth"]) == ("volatile", 100)
 
 
-def check_scene(messages) -> None:
-    """The scene's markers: the sim's table, boxes and drill parts, the drill's in its frame."""
-    (_, scene), *_ = messages["/kp_viz/scene"]
-    clear, *markers = scene.markers
+def check_scene(messages, scene: str = "drill") -> None:
+    """The scene's markers are the parts of ``viz.SCENES[scene]``, one each, those not in panda_link0 frame-locked."""
+    (_, markers), *_ = messages["/kp_viz/scene"]
+    clear, *markers = markers.markers
     assert clear.action == viz.DELETEALL
-    assert {m.ns for m in markers} == {"table", "boxes", "drill"}
-    for marker in markers:
-        assert marker.type == viz.CUBE
-        assert marker.header.frame_id == ("drill" if marker.ns == "drill" else "panda_link0")
-        assert marker.frame_locked == (marker.ns == "drill")
-    assert len(markers) == len(viz.SCENES["drill"].parts)
+    parts = viz.SCENES[scene].parts
+    assert len(markers) == len(parts)
+    for marker, part in zip(markers, parts):
+        assert (marker.ns, marker.type, marker.header.frame_id) == (part.ns, part.kind, part.frame), part.name
+        assert marker.frame_locked == (part.frame != "panda_link0"), part.name
+        assert np.allclose(_vector(marker.pose.position), part.center, atol=1e-12), part.name
+        o = marker.pose.orientation
+        assert np.allclose([o.x, o.y, o.z, o.w], part.orientation, atol=1e-12), part.name
+        assert np.allclose(_vector(marker.scale), 2 * np.array(part.half_size), atol=1e-12), part.name
+        assert np.allclose([marker.color.r, marker.color.g, marker.color.b, marker.color.a], part.color), part.name
 
 
 def check_bag_draws_in_foxglove(path: Path) -> dict:
@@ -298,20 +302,116 @@ def test_scene_markers_are_the_sims_objects_in_their_frames(decoded):
     check_scene(decoded[0])
 
 
-def test_scene_boxes_are_the_sims_geometry():
+def _sim_model(scene: str):
+    """The sim's MuJoCo model of the task ``scene`` (sim_bridge/tasks.py), at its default configuration."""
     import mujoco
 
     from sim_bridge.model import build_model
-    model = build_model()
-    for box in viz.SCENES["drill"].parts:
-        geom = model.geom(box.name)
-        body = model.body(int(geom.bodyid[0]))
-        assert np.allclose(geom.size, box.half_size, atol=1e-12), box.name
-        assert int(geom.type[0]) == mujoco.mjtGeom.mjGEOM_BOX
-        if box.frame == "drill":
-            assert body.name == "drill" and np.allclose(geom.pos, box.center, atol=1e-12), box.name
-        else:
-            assert np.allclose(body.pos + geom.pos, box.center, atol=1e-12), box.name
+    from sim_bridge.peg_in_hole import add_peg_in_hole
+    from sim_bridge.plate_pushing import add_plate
+    from sim_bridge.tasks import TASKS
+    adders = {"drill": None, "peg_in_hole": add_peg_in_hole, "plate_pushing": add_plate}
+    assert set(adders) == set(TASKS) == set(viz.SCENES)  # a scene per task of the sim
+    model = build_model(task=adders[scene])
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def _in_frame(data, frame_body: int, position, rotation) -> tuple[np.ndarray, np.ndarray]:
+    """A world pose (position (3,), rotation (3, 3)) in the frame of the body ``frame_body``."""
+    frame_rotation = data.xmat[frame_body].reshape(3, 3)
+    return frame_rotation.T @ (position - data.xpos[frame_body]), frame_rotation.T @ rotation
+
+
+#: Geoms the scenes do not draw: the floor, the pusher (it publishes no pose) and the drill the peg and
+#: plate scenes park out of reach (unnamed geoms: the table's legs and the robot's meshes).
+UNDRAWN = {"floor", "pusher_paddle", "pusher_arm"}
+
+
+@pytest.mark.parametrize("scene", list(viz.SCENES))
+def test_scene_parts_are_the_sims_geometry(scene):
+    """Every part that draws a geom of the sim's model has that geom's shape, size, colour and pose in
+    the part's frame; every world geom of the task is drawn; the drawings that are no geom (the peg's
+    round ends, the plate's target) have the sim's numbers."""
+    import mujoco
+
+    from sim_bridge.peg_in_hole import PEG_LENGTH, PEG_RADIUS
+    from sim_bridge.plate_pushing import CENTRE, PLATE_HEIGHT
+    from sim_bridge.plate_trials import SUCCESS_RADIUS
+    from sim_bridge.scenarios import TABLE_TOP
+    model, data = _sim_model(scene)
+    kinds = {mujoco.mjtGeom.mjGEOM_BOX: viz.CUBE, mujoco.mjtGeom.mjGEOM_CYLINDER: viz.CYLINDER,
+             mujoco.mjtGeom.mjGEOM_CAPSULE: viz.CYLINDER}  # a capsule: a cylinder and two spheres
+    parts = {part.name: part for part in viz.SCENES[scene].parts}
+    assert len(parts) == len(viz.SCENES[scene].parts)
+    drawn = set()
+    for part in parts.values():
+        frame = model.body(part.frame).id
+        try:
+            geom = model.geom(part.name)
+        except KeyError:
+            continue  # no geom: checked below
+        drawn.add(part.name)
+        center, rotation = _in_frame(data, frame, data.geom_xpos[geom.id], data.geom_xmat[geom.id].reshape(3, 3))
+        assert kinds[int(geom.type[0])] == part.kind, part.name
+        size = geom.size if part.kind == viz.CUBE else geom.size[[0, 0, 1]]  # cylinder: radius, half length
+        assert np.allclose(size, part.half_size, atol=1e-12), part.name
+        assert np.allclose(center, part.center, atol=1e-12), part.name
+        assert np.allclose(rotation, quat.to_matrix(part.orientation), atol=1e-12), part.name
+        assert np.allclose(geom.rgba[:3], part.color[:3]), part.name  # the plate's alpha is its own
+    names = {model.geom(g).name for g in range(model.ngeom)}
+    task = {name for name in names - UNDRAWN - {""} if not name.startswith("panda_")
+            and (scene == "drill" or not name.startswith("drill_"))}
+    assert drawn == task
+    if scene == "peg_in_hole":  # the peg's ends; its frame is the TCP, which /tf has from the joint states
+        peg = model.geom("peg")
+        half = float(peg.size[1])
+        assert np.isclose(2 * (half + peg.size[0]), PEG_LENGTH) and np.isclose(peg.size[0], PEG_RADIUS)
+        for end, sign in (("peg_tip", 1), ("peg_end", -1)):
+            assert parts[end].kind == viz.SPHERE and np.allclose(parts[end].half_size, PEG_RADIUS, atol=1e-12)
+            assert np.allclose(parts[end].center, np.add(parts["peg"].center, [0, 0, sign * half]), atol=1e-12)
+        assert "panda_hand_tcp" in {child for _, child, _, _ in link_kinematics()[1]}
+        tcp, _ = PandaModel().forward_kinematics(data.qpos[:7])
+        assert np.allclose(data.xpos[model.body("panda_hand_tcp").id], tcp, atol=1e-9)  # the sim's TCP is tf's
+    if scene == "plate_pushing":  # the target, flat on the table; the centre marks on the table and the plate
+        target, mark, plate_mark = parts["success_radius"], parts["target_centre"], parts["plate_centre"]
+        assert np.allclose(target.half_size[:2], SUCCESS_RADIUS, atol=1e-12)
+        for part in (target, mark):
+            assert part.kind == viz.CYLINDER and part.frame == "panda_link0"
+            assert np.allclose(part.center[:2], CENTRE, atol=1e-12)
+            assert np.isclose(part.center[2] - part.half_size[2], TABLE_TOP, atol=1e-12)
+        assert np.isclose(plate_mark.center[2] - plate_mark.half_size[2], PLATE_HEIGHT / 2, atol=1e-12)
+        assert plate_mark.frame == "plate" and np.allclose(plate_mark.center[:2], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scene", list(viz.SCENES))
+def test_each_scene_decodes_with_its_frames(scene, tmp_path):
+    """DerivedChannels(scene=...) writes that scene's markers (mcap_ros2's decoder reads them back), and a
+    pose of each of the scene's frames becomes that frame's transform, besides the frames asked for."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    path = tmp_path / f"{scene}.mcap"
+    log = Warnings()
+    pose = PoseStamped()
+    pose.header.frame_id, pose.pose.position.x, pose.pose.orientation.w = "panda_link0", 0.5, 1.0
+    with BagWriter(path) as writer:
+        derived = viz.DerivedChannels(viz.BagSink(writer), logger=log, scene=scene)
+        assert derived.frames == tuple(dict.fromkeys(["drill", *viz.SCENES[scene].frames]))
+        for k, frame in enumerate(derived.frames):
+            writer.add_topic(f"/{frame}/pose", "geometry_msgs/msg/PoseStamped")
+            data = serialize_message(pose)
+            writer.write(f"/{frame}/pose", data, 1000 + k)
+            derived.on_message(f"/{frame}/pose", data, 1000 + k)
+    assert not log.lines, log.lines
+    messages, _, _ = decode_bag(path)
+    check_scene(messages, scene)
+    assert [m.transforms[0].child_frame_id for _, m in messages["/tf"]] == list(derived.frames)
+
+
+def test_an_unknown_scene_is_refused_with_the_known_ones():
+    with pytest.raises(ValueError, match="scene must be one of drill, peg_in_hole, plate_pushing, not 'kitchen'"):
+        viz.DerivedChannels(MemorySink(), scene="kitchen")
 
 
 def test_model_markers_show_the_prediction_for_the_drill_pose(decoded):

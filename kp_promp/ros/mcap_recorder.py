@@ -27,6 +27,10 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
   graph (warned once); on a full ROS 2 install with ``robot_state_publisher`` set it false and
   record ``/tf``, ``/tf_static`` and ``robot_description`` from the graph instead.
 - ``tf_divider`` (int, 10): ``/tf`` of the arm every n-th joint state (10: 100 Hz of 1 kHz states).
+- ``scene`` (``drill``): the sim's objects the derived ``kp_viz/scene`` draws, one of
+  ``drill``, ``peg_in_hole``, ``plate_pushing`` (:data:`kp_promp.ros.visualization.SCENES`);
+  ``/tf`` gets the drill frame from ``drill/pose`` and the scene's frames from theirs (``plate``
+  from ``plate/pose``).
 - ``robot_meshes`` (``file``): mesh URIs of the derived ``robot_description``: ``file://`` paths of
   this install, ``box`` (boxes, drawn anywhere) or ``package`` (``package://``, unchanged).
 - ``use_sim_time``: log times are then the /clock time, and recording starts at the first /clock
@@ -106,7 +110,7 @@ from kp_promp.ros.bag import DEFAULT_CHUNK_SIZE, BagWriter, adapt_request_to_off
 from kp_promp.ros.node_cli import (ConfigurationError, cli_parameter_overrides, declare_tool_parameters,
                                    regex_problem, stop_on_signals, string_list_parameter)
 from kp_promp.ros.parameters import Spec
-from kp_promp.ros.visualization import MESHES, BagSink, DerivedChannels
+from kp_promp.ros.visualization import MESHES, SCENES, BagSink, DerivedChannels
 
 DRAIN_SECONDS = 1.0  # after a stop signal, messages already received are written for at most this long
 DRAIN_QUIET = 0.05  # ... until none has arrived for this long (a zero-timeout wait misses ready data)
@@ -140,6 +144,9 @@ PARAMETER_SPECS: dict[str, Spec] = {
     "log_time": Spec("receive", "receive: when the message is taken (receive time, or the /clock time with "
                                 "use_sim_time); sim: at its header stamp if it has one (not 0), else at the newest "
                                 "/clock time", choices=("receive", "sim"), read_only=True),
+    "scene": Spec("drill", "the sim's objects drawn in the derived kp_viz/scene "
+                           "(kp_promp.ros.visualization.SCENES); the poses of its frames become transforms",
+                  choices=tuple(SCENES), read_only=True),
     "robot_meshes": Spec("file", "mesh URIs of the derived robot_description: file:// paths of this install, "
                                  "boxes, or package:// as in the URDF", choices=MESHES, read_only=True),
 }
@@ -218,7 +225,8 @@ class McapRecorder(Node):
             namespace = self.get_namespace().rstrip("/")
             self._derived = DerivedChannels(BagSink(self._writer), logger=self.get_logger(), ns=namespace,
                                             tf_divider=self.get_parameter("tf_divider").value,
-                                            meshes=self.get_parameter("robot_meshes").value)
+                                            meshes=self.get_parameter("robot_meshes").value,
+                                            scene=self.get_parameter("scene").value)
         self._recorded: dict[str, Subscription] = {}
         self._ignored: set[str] = set()  # topics warned about once and not recorded
         self._lost: Counter = Counter()

@@ -13,9 +13,11 @@ Channels
       true drill pose;
     * the derived channels of :mod:`kp_promp.ros.visualization` from the same messages: ``/tf``
       (the arm and the fingers from ``joint_states``, the drill from ``drill/pose``),
-      ``/tf_static``, ``robot_description``, the scene's, the model's (key positions, mean path,
-      2-sigma tube) and the taught key positions' markers, the tracking error, each stamped with
-      the time it was received.
+      ``/tf_static``, ``robot_description``, the scene's (the sim's objects of the task ``scene``:
+      ``drill``, ``peg_in_hole`` or ``plate_pushing``; the poses of its frames, ``plate`` for the
+      plate, are forwarded and drawn whatever ``frames`` says), the model's (key positions, mean
+      path, 2-sigma tube) and the taught key positions' markers, the tracking error, each stamped
+      with the time it was received.
     A client subscribing to a latched channel gets its last message at once.
 Services
     ``kp_recorder/{start_demo,insert_here,finish_demo,discard_demo}``, ``kp_learner/learn`` and
@@ -66,7 +68,7 @@ from kp_promp.ros.bag import adapt_request_to_offers, checked_definition, messag
 from kp_promp.ros.common import ThrottledLog, run_node
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
-from kp_promp.ros.visualization import MESHES, DerivedChannels, mesh_file
+from kp_promp.ros.visualization import MESHES, SCENES, DerivedChannels, mesh_file
 
 __all__ = ["DEFAULT_SERVICES", "DEFAULT_TOPICS", "PARAMETER_SPECS", "ViewerNode", "main"]
 
@@ -103,6 +105,8 @@ PARAMETER_SPECS: dict[str, Spec] = {
                        read_only=True),
     "meshes": Spec("package", "mesh URIs of robot_description: package:// (served by the viewer), file:// "
                               "paths of this install, or boxes", choices=MESHES, read_only=True),
+    "scene": Spec("drill", "the sim's objects drawn in kp_viz/scene (kp_promp.ros.visualization.SCENES); its "
+                           "frames are added to frames", choices=tuple(SCENES), read_only=True),
     "service_timeout": Spec(10.0, "s a forwarded service call waits for the ROS service's answer", low=0.0,
                             low_open=True, high=3600.0),
 }
@@ -164,14 +168,14 @@ class ViewerNode(Node):
         value = lambda name: self.get_parameter(name).value  # noqa: E731
         self._log = ThrottledLog(self)
         self._use_sim_time = bool(value("use_sim_time"))
-        frames = [f for f in value("frames") if f]
-        resolve = partial(self.resolve_topic_name, only_expand=True)
-        self._wanted = list(dict.fromkeys(resolve(t) for t in [*value("topics"), *(f"{f}/pose" for f in frames)]))
         self._foxglove = foxglove.Context()
         self._sink = _Sink(self._foxglove, self.get_logger())
         self._derived = DerivedChannels(self._sink, logger=self.get_logger(), ns=self.get_namespace().rstrip("/"),
-                                        tf_divider=value("tf_divider"), frames=frames, meshes=value("meshes"),
-                                        static_period=0.0)
+                                        tf_divider=value("tf_divider"), frames=[f for f in value("frames") if f],
+                                        meshes=value("meshes"), static_period=0.0, scene=value("scene"))
+        resolve = partial(self.resolve_topic_name, only_expand=True)
+        self._wanted = list(dict.fromkeys(resolve(t) for t in [*value("topics"),
+                                                               *(f"{f}/pose" for f in self._derived.frames)]))
         self._forwarded: dict[str, Any] = {}
         self._ignored: set[str] = set()
         services = [self.resolve_service_name(name, only_expand=True) for name in value("services")]
