@@ -25,19 +25,35 @@ Arguments:
 - ``viewer`` (``false``): also start ``kp_viewer``, the live view for Foxglove (a Foxglove
   WebSocket server on ``ws://127.0.0.1:<viewer_port>``, ``viewer_port`` 8765; the layout is
   ``docs/foxglove/kp_promp.json``).
+- ``scene`` (``auto``): the objects the viewer draws, ``drill``, ``peg_in_hole`` or
+  ``plate_pushing``; ``auto``: the task of ``scenario`` (as ``kp-promp bringup`` derives it).
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from kp_promp.ros.bringup import SCENE_NAMES, scene_of
+
 PACKAGE = "kp_promp"
+
+
+def _viewer(context, config, namespace, use_sim_time):
+    """kp_viewer, drawing the scene of the ``scene`` argument (``auto``: of the scenario's task)."""
+    scene = context.launch_configurations["scene"]
+    if scene == "auto":
+        scene = scene_of(context.launch_configurations["scenario"])
+    return [Node(package=PACKAGE, executable="kp_viewer", name="kp_viewer", namespace=namespace, output="screen",
+                 condition=IfCondition(LaunchConfiguration("viewer")),
+                 parameters=[os.path.join(config, "kp_viewer.yaml"),
+                             {"port": ParameterValue(LaunchConfiguration("viewer_port"), value_type=int),
+                              "scene": scene, "use_sim_time": use_sim_time}])]
 
 
 def generate_launch_description():
@@ -61,6 +77,8 @@ def generate_launch_description():
                               description="start kp_viewer, the live view for Foxglove"),
         DeclareLaunchArgument("viewer_port", default_value="8765",
                               description="TCP port of kp_viewer's Foxglove WebSocket server (on 127.0.0.1)"),
+        DeclareLaunchArgument("scene", default_value="auto", choices=["auto", *SCENE_NAMES],
+                              description="objects the viewer draws; auto: the task of scenario"),
     ]
     nodes = [
         Node(package=PACKAGE, executable="sim_bridge", name="sim_bridge", namespace=namespace, output="screen",
@@ -81,10 +99,6 @@ def generate_launch_description():
              parameters=[os.path.join(config, "kp_controller.yaml"),
                          {"payload_mass": ParameterValue(LaunchConfiguration("payload_mass"), value_type=float),
                           "model_topic": "kp_learner/model", "use_sim_time": use_sim_time}]),
-        Node(package=PACKAGE, executable="kp_viewer", name="kp_viewer", namespace=namespace, output="screen",
-             condition=IfCondition(LaunchConfiguration("viewer")),
-             parameters=[os.path.join(config, "kp_viewer.yaml"),
-                         {"port": ParameterValue(LaunchConfiguration("viewer_port"), value_type=int),
-                          "use_sim_time": use_sim_time}]),
+        OpaqueFunction(function=_viewer, args=[config, namespace, use_sim_time]),
     ]
     return LaunchDescription(arguments + nodes)

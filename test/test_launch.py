@@ -83,6 +83,10 @@ def _launch_description(initial_entities=None, *, deprecated_reason=None):
     pass
 
 
+def _opaque_function(*, function, args=None, kwargs=None, condition=None):
+    pass
+
+
 def launch_configuration(name: str) -> Recorded:
     return Recorded("LaunchConfiguration", (name,), {})
 
@@ -94,7 +98,8 @@ def description(monkeypatch):
         "ament_index_python": {}, "launch_ros": {},
         "ament_index_python.packages": {"get_package_share_directory": lambda pkg: f"/opt/ros/jazzy/share/{pkg}"},
         "launch": {"LaunchDescription": _stand_in("LaunchDescription", _launch_description)},
-        "launch.actions": {"DeclareLaunchArgument": _stand_in("DeclareLaunchArgument", _declare_launch_argument)},
+        "launch.actions": {"DeclareLaunchArgument": _stand_in("DeclareLaunchArgument", _declare_launch_argument),
+                           "OpaqueFunction": _stand_in("OpaqueFunction", _opaque_function)},
         "launch.conditions": {"IfCondition": _stand_in("IfCondition", _if_condition)},
         "launch.substitutions": {"LaunchConfiguration": _stand_in("LaunchConfiguration", _launch_configuration)},
         "launch_ros.actions": {"Node": _stand_in("Node", _node)},
@@ -116,8 +121,15 @@ def arguments(entities) -> dict[str, Recorded]:
     return {e.args[0]: e for e in entities if e.kind == "DeclareLaunchArgument"}
 
 
-def nodes(entities) -> dict[str, Recorded]:
-    return {e.kwargs["name"]: e for e in entities if e.kind == "Node"}
+def nodes(entities, **configurations: str) -> dict[str, Recorded]:
+    """The nodes started, those of OpaqueFunctions run with the arguments' defaults (or ``configurations``)."""
+    values = {name: a.kwargs["default_value"] for name, a in arguments(entities).items()} | configurations
+    context = types.SimpleNamespace(launch_configurations=values)
+    started = [e for e in entities if e.kind == "Node"]
+    for e in entities:
+        if e.kind == "OpaqueFunction":
+            started += e.kwargs["function"](context, *e.kwargs.get("args", ()), **e.kwargs.get("kwargs", {}))
+    return {e.kwargs["name"]: e for e in started}
 
 
 def overrides(node: Recorded) -> dict:
@@ -139,11 +151,12 @@ def test_launch_declares_its_arguments(description):
     declared = arguments(description)
     expected = {"namespace": "", "sim": "true", "use_sim_time": launch_configuration("sim"), "mode": "realtime",
                 "scenario": "demo1", "seed": "0", "demo_dir": "demos", "payload_mass": "1.0", "viewer": "false",
-                "viewer_port": "8765"}
+                "viewer_port": "8765", "scene": "auto"}
     assert {name: a.kwargs.get("default_value") for name, a in declared.items()} == expected
     assert declared["mode"].kwargs["choices"] == ["lockstep", "realtime"]
     assert declared["sim"].kwargs["choices"] == declared["use_sim_time"].kwargs["choices"] == ["true", "false"]
     assert declared["viewer"].kwargs["choices"] == ["true", "false"]
+    assert declared["scene"].kwargs["choices"] == ["auto", "drill", "peg_in_hole", "plate_pushing"]
     assert all(a.kwargs.get("description") for a in declared.values())
 
 
@@ -157,6 +170,19 @@ def test_viewer_argument_starts_the_viewer_on_its_port(description):
     assert "kp_viewer" not in bringup.bringup_specs()
     assert bringup.bringup_specs(mujoco_viewer=True)["sim_bridge"].parameters["viewer"] is True
     assert "viewer" not in bringup.bringup_specs()["sim_bridge"].parameters
+
+
+@pytest.mark.parametrize("configurations, scene", [({}, "drill"), ({"scenario": "plate3"}, "plate_pushing"),
+                                                    ({"scenario": "pegtest2"}, "peg_in_hole"),
+                                                    ({"scenario": "plate3", "scene": "drill"}, "drill")])
+def test_the_viewer_draws_the_scenarios_scene_or_the_scene_argument(description, configurations, scene):
+    """As ``kp-promp bringup``: the scene of the scenario's task, unless ``scene`` (``--scene``) names one."""
+    assert overrides(nodes(description, **configurations)["kp_viewer"])["scene"] == scene
+    specs = bringup.bringup_specs(scenario=configurations.get("scenario", "demo1"), record="bag.mcap",
+                                  viewer_port=8765, scene=configurations.get("scene"))
+    assert specs["kp_viewer"].parameters["scene"] == specs["mcap_recorder"].parameters["scene"] == scene
+    with pytest.raises(ValueError, match="scene must be one of drill, peg_in_hole, plate_pushing"):
+        bringup.bringup_specs(scene="kitchen")
 
 
 def test_every_node_is_in_the_namespace_and_on_the_right_clock(description):

@@ -567,6 +567,50 @@ def test_recorder_writes_the_derived_channels(ros, launch, tmp_path):
     assert set(bag_summary(paths[1]).counts()) == {"/joint_states"}
 
 
+def test_a_recorder_of_the_plate_scene_draws_the_plate_where_its_poses_put_it(ros, launch, tmp_path):
+    """mcap_recorder with scene:=plate_pushing: the plate scene's markers, each plate pose a transform of the
+    frame the plate is drawn in (the recorder's frames take the scene's), the arm as ever."""
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+
+    from kp_promp.ros.common import RELIABLE
+    path = tmp_path / "plate.mcap"
+    recorder = launch("mcap_recorder", "-o", str(path), "/joint_states", "/plate/pose", "--ros-args",
+                      "-p", "scene:=plate_pushing", "-p", "tf_divider:=1")
+    states = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
+    plates = ros.node.create_publisher(PoseStamped, "/plate/pose", RELIABLE)
+    names, sent = list(link_kinematics()[0]), []
+
+    def publish():
+        state, pose = JointState(name=names, position=[0.0] * 9), PoseStamped()
+        state.header.stamp.sec = pose.header.stamp.sec = len(sent) + 1
+        pose.header.frame_id, pose.pose.orientation.w = "panda_link0", 1.0
+        pose.pose.position.x, pose.pose.position.y = 0.55, -0.2 + 0.001 * len(sent)
+        states.publish(state)
+        plates.publish(pose)
+        if states.get_subscription_count() and plates.get_subscription_count():
+            sent.append(pose)
+        return len(sent) >= 20
+
+    assert ros.spin_until(publish, 30.0)
+    assert recorder.stop() == 0, recorder.output()
+    messages, _, _ = decode_bag(path)
+    check_scene(messages, "plate_pushing")
+    plate = [t for _, m in messages["/tf"] for t in m.transforms if t.child_frame_id == "plate"]
+    recorded = messages["/plate/pose"]
+    assert len(plate) == len(recorded) >= 20 and len(messages["/tf"]) == len(plate) + len(messages["/joint_states"])
+    for transform, (_, pose) in zip(plate, recorded):
+        assert transform.header.frame_id == "panda_link0"
+        assert np.allclose(_vector(transform.transform.translation), _vector(pose.pose.position), atol=1e-12)
+
+
+def test_bringup_derives_the_scene_of_each_sim_scenario_as_the_sim_does():
+    from kp_promp.ros.bringup import SCENE_NAMES, scene_of
+    from sim_bridge.tasks import ALL_SCENARIO_NAMES, task_of
+    assert SCENE_NAMES == tuple(viz.SCENES)
+    assert {name: scene_of(name) for name in ALL_SCENARIO_NAMES} == {name: task_of(name) for name in ALL_SCENARIO_NAMES}
+
+
 def test_a_reference_before_its_joint_state_gets_its_tracking_error_when_the_state_comes():
     """A recorder that falls behind takes the 100 Hz references ahead of the 1 kHz joint states they belong to."""
     from geometry_msgs.msg import PoseStamped

@@ -3,7 +3,8 @@
 Starts ``sim_bridge``, ``kp_recorder``, ``kp_learner`` and ``kp_controller`` (with
 ``--record`` an ``mcap_recorder``, with ``--viewer`` ``kp_viewer``, the live view for Foxglove on
 ``ws://127.0.0.1:8765``, ``--viewer-port``; ``--mujoco-viewer`` opens MuJoCo's own viewer on the sim,
-see sim_bridge), each with its YAML defaults from ``config/`` plus the
+see sim_bridge; both draw the objects of the scenario's task, ``scene``, :func:`scene_of`, or of
+``--scene``), each with its YAML defaults from ``config/`` plus the
 overrides given here, prefixes their output with their name, and stops them all on
 SIGINT/SIGTERM or when one of them dies. ``launch/kp_promp.launch.py`` starts the same
 set on a full ROS 2 install, with the same parameters and remappings.
@@ -39,7 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Sequence
 
-__all__ = ["NodeSpec", "Supervisor", "bringup_specs", "config_file", "find_executable", "main", "ros_namespace"]
+__all__ = ["NodeSpec", "SCENE_NAMES", "Supervisor", "bringup_specs", "config_file", "find_executable", "main",
+           "ros_namespace", "scene_of"]
 
 
 def find_executable(name: str) -> str:
@@ -78,6 +80,24 @@ def ros_namespace(text: str) -> str:
         raise ValueError(f"invalid ROS namespace {text!r}: use letters, digits and underscores, not starting "
                          "with a digit, separated by single slashes")
     return "/" + stripped
+
+
+#: The scenes the recorder and the viewer draw (their ``scene`` parameter,
+#: kp_promp.ros.visualization.SCENES), named as the sim's tasks.
+SCENE_NAMES = ("drill", "peg_in_hole", "plate_pushing")
+
+
+def scene_of(scenario: str) -> str:
+    """The scene of a sim scenario: its task's (sim_bridge/tasks.py, which this module does not import).
+
+    ``peg<n>`` and ``pegtest<n>`` are peg-in-hole's presets, ``plate<n>`` plate pushing's, every other
+    name the drill's (test/test_visualization.py checks this against the sim's registry).
+    """
+    if re.fullmatch(r"peg(test)?\d+", scenario):
+        return "peg_in_hole"
+    if re.fullmatch(r"plate\d+", scenario):
+        return "plate_pushing"
+    return "drill"
 
 
 @dataclass
@@ -173,12 +193,17 @@ class Supervisor:
 
 def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0, demo_dir: str = "demos",
                   record: str | None = None, payload_mass: float = 1.0, namespace: str = "",
-                  viewer_port: int | None = None, mujoco_viewer: bool = False) -> dict[str, NodeSpec]:
+                  viewer_port: int | None = None, mujoco_viewer: bool = False,
+                  scene: str | None = None) -> dict[str, NodeSpec]:
     """The standard set: sim, recorder, learner, controller (a bag recorder, the viewer), in ``namespace``.
 
     Every node but the sim follows the sim's ``/clock`` (``use_sim_time``); the links between
     the nodes of the set are relative names, so that they hold in any namespace (module docstring).
+    The bag recorder and the viewer draw ``scene`` (None: the scenario's, :func:`scene_of`).
     """
+    scene = scene_of(scenario) if scene is None else scene
+    if scene not in SCENE_NAMES:
+        raise ValueError(f"scene must be one of {', '.join(SCENE_NAMES)}, not {scene!r}")
     sim_time = {"use_sim_time": True}
     specs = {
         "sim_bridge": NodeSpec("sim_bridge", {"mode": mode, "scenario": scenario, "seed": seed,
@@ -190,11 +215,11 @@ def bringup_specs(mode: str = "lockstep", scenario: str = "demo1", seed: int = 0
                                                     **sim_time}),
     }
     if record:
-        specs["mcap_recorder"] = NodeSpec("mcap_recorder", {"output": record, **sim_time})
+        specs["mcap_recorder"] = NodeSpec("mcap_recorder", {"output": record, "scene": scene, **sim_time})
     if mujoco_viewer:
         specs["sim_bridge"].parameters["viewer"] = True
     if viewer_port is not None:
-        specs["kp_viewer"] = NodeSpec("kp_viewer", {"port": viewer_port, **sim_time})
+        specs["kp_viewer"] = NodeSpec("kp_viewer", {"port": viewer_port, "scene": scene, **sim_time})
     for spec in specs.values():
         spec.namespace = namespace
     return specs
@@ -221,6 +246,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--viewer", action="store_true",
                         help="also start kp_viewer, the live view for Foxglove (ws://127.0.0.1:PORT)")
     parser.add_argument("--viewer-port", type=int, default=8765, metavar="PORT", help="the viewer's port (8765)")
+    parser.add_argument("--scene", choices=SCENE_NAMES,
+                        help="the objects the bag and the viewer draw (default: the scenario's task)")
     parser.add_argument("--mujoco-viewer", action="store_true",
                         help="open MuJoCo's passive viewer on the sim (teach by dragging the arm; needs a display)")
     args = parser.parse_args(argv)
@@ -229,7 +256,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     with Supervisor() as supervisor:
         specs = bringup_specs(args.mode, args.scenario, args.seed, args.demo_dir, args.record, namespace=args.namespace,
-                              viewer_port=args.viewer_port if args.viewer else None, mujoco_viewer=args.mujoco_viewer)
+                              viewer_port=args.viewer_port if args.viewer else None, mujoco_viewer=args.mujoco_viewer,
+                              scene=args.scene)
         for name, spec in specs.items():
             supervisor.start(name, spec)
         while not stop.is_set():
