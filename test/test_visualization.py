@@ -598,7 +598,8 @@ def test_a_recorder_of_the_plate_scene_draws_the_plate_where_its_poses_put_it(ro
     check_scene(messages, "plate_pushing")
     plate = [t for _, m in messages["/tf"] for t in m.transforms if t.child_frame_id == "plate"]
     recorded = messages["/plate/pose"]
-    assert len(plate) == len(recorded) >= 20 and len(messages["/tf"]) == len(plate) + len(messages["/joint_states"])
+    stamps = {_ns(state.header.stamp) for _, state in messages["/joint_states"]}  # a repeated stamp: not drawn again
+    assert len(plate) == len(recorded) >= 20 and len(messages["/tf"]) == len(plate) + len(stamps)
     for transform, (_, pose) in zip(plate, recorded):
         assert transform.header.frame_id == "panda_link0"
         assert np.allclose(_vector(transform.transform.translation), _vector(pose.pose.position), atol=1e-12)
