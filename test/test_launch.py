@@ -172,9 +172,9 @@ def test_viewer_argument_starts_the_viewer_on_its_port(description):
     assert "viewer" not in bringup.bringup_specs()["sim_bridge"].parameters
 
 
-@pytest.mark.parametrize("configurations, scene", [({}, "drill"), ({"scenario": "plate3"}, "plate_pushing"),
-                                                    ({"scenario": "pegtest2"}, "peg_in_hole"),
-                                                    ({"scenario": "plate3", "scene": "drill"}, "drill")])
+@pytest.mark.parametrize("configurations, scene", [
+    ({}, "drill"), ({"scenario": "plate3"}, "plate_pushing"), ({"scenario": "pegtest2"}, "peg_in_hole"),
+    ({"scenario": "plate3", "scene": "drill"}, "drill")])
 def test_the_viewer_draws_the_scenarios_scene_or_the_scene_argument(description, configurations, scene):
     """As ``kp-promp bringup``: the scene of the scenario's task, unless ``scene`` (``--scene``) names one."""
     assert overrides(nodes(description, **configurations)["kp_viewer"])["scene"] == scene

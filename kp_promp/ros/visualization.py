@@ -206,8 +206,9 @@ def _hole_ring(name: str, radius: float, thickness: float, bottom: float, height
     half_t, half_h = thickness / 2, height / 2
     half_w = (radius + thickness) * math.tan(math.pi / _HOLE_SIDES) * 1.05
     angles = 2 * math.pi * np.arange(_HOLE_SIDES) / _HOLE_SIDES
-    return [_hole_part(f"{name}{k}", ((radius + half_t) * math.cos(a), (radius + half_t) * math.sin(a), bottom + half_h),
-                       (half_t, half_w, half_h), _z_turn(a)) for k, a in enumerate(angles)]
+    at = radius + half_t
+    return [_hole_part(f"{name}{k}", (at * math.cos(a), at * math.sin(a), bottom + half_h), (half_t, half_w, half_h),
+                       _z_turn(a)) for k, a in enumerate(angles)]
 
 
 def _hole_block() -> list[ScenePart]:
