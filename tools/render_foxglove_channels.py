@@ -5,9 +5,11 @@ Derives the channels of :mod:`kp_promp.ros.visualization` from a recorded bag ex
 ``mcap_recorder`` does while recording (with the model of ``--model`` as if it had been latched on
 ``/kp_learner/model`` at the start, and the arm's links as the boxes of ``robot_meshes:=box``),
 decodes them with mcap_ros2's decoder and draws, at ``--time`` seconds into the bag: the links of
-the arm as ``robot_description``'s boxes placed by ``/tf`` and ``/tf_static``, the scene's markers
-(the drill's in its tf frame), and the model's key positions, mean path and 2-sigma tube. A
-matplotlib rendering of the same messages, not a Foxglove screenshot.
+the arm as ``robot_description``'s boxes placed by ``/tf`` and ``/tf_static``, the markers of the
+scene ``--scene`` (``drill``, ``peg_in_hole``, ``plate_pushing``: boxes, cylinders as 24-sided
+prisms, spheres; each in its tf frame), and the model's key positions, mean path and 2-sigma tube
+(none for a model that needs a context, as the derived channels draw none). A matplotlib rendering
+of the same messages, not a Foxglove screenshot.
 
     .venv/bin/python tools/render_foxglove_channels.py bags/handover.mcap --model bags/model.json \\
         --time 6 -o docs/foxglove/handover.png
@@ -41,7 +43,7 @@ class _Sink:
         self.messages[topic].append((log_time, data))
 
 
-def derive(bag: Path, model: Path) -> tuple[dict, int]:
+def derive(bag: Path, model: Path, scene: str = "drill") -> tuple[dict, int]:
     """Decoded derived messages (topic -> [(log time, message)]) and the bag's first log time."""
     from mcap_ros2._dynamic import generate_dynamic
     from rclpy.serialization import serialize_message
@@ -50,7 +52,7 @@ def derive(bag: Path, model: Path) -> tuple[dict, int]:
     from kp_promp.ros.bag import checked_definition, read_raw
     from kp_promp.ros.visualization import DerivedChannels
     sink = _Sink()
-    derived = DerivedChannels(sink, meshes="box")
+    derived = DerivedChannels(sink, meshes="box", scene=scene)
     first = None
     for message in read_raw(bag):
         if first is None:
@@ -93,11 +95,32 @@ def world_poses(messages: dict, at: int) -> dict[str, tuple[np.ndarray, np.ndarr
 
 
 def _box(axes, center, size, rotation, color, alpha=1.0) -> None:
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * np.asarray(size) / 2
     corners = corners @ rotation.T + center
-    axes.add_collection3d(Poly3DCollection([corners[list(face)] for face in FACES], facecolor=color, alpha=alpha,
-                                           edgecolor=(0, 0, 0, 0.15), linewidth=0.3))
+    _polygons(axes, [corners[list(face)] for face in FACES], color, alpha)
+
+
+def _polygons(axes, faces, color, alpha) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    axes.add_collection3d(Poly3DCollection(faces, facecolor=color, alpha=alpha, edgecolor=(0, 0, 0, 0.15),
+                                           linewidth=0.3))
+
+
+def _cylinder(axes, center, size, rotation, color, alpha=1.0, sides=24) -> None:
+    """A cylinder marker (diameters ``size[:2]``, height ``size[2]`` along its z) as a prism."""
+    theta = np.linspace(0.0, 2.0 * np.pi, sides, endpoint=False)
+    ring = np.stack([np.cos(theta) * size[0] / 2, np.sin(theta) * size[1] / 2, np.zeros(sides)], axis=1)
+    bottom, top = (ring + [0.0, 0.0, dz] for dz in (-size[2] / 2, size[2] / 2))
+    bottom, top = bottom @ rotation.T + center, top @ rotation.T + center
+    sides_faces = [[bottom[k], bottom[(k + 1) % sides], top[(k + 1) % sides], top[k]] for k in range(sides)]
+    _polygons(axes, [bottom, top, *sides_faces], color, alpha)
+
+
+def _sphere(axes, center, size, color, alpha=1.0) -> None:
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 12), np.linspace(0, np.pi, 7))
+    radius = size[0] / 2
+    axes.plot_surface(center[0] + radius * np.cos(u) * np.sin(v), center[1] + radius * np.sin(u) * np.sin(v),
+                      center[2] + radius * np.cos(v), color=color, alpha=alpha, linewidth=0)
 
 
 def _origin(element) -> tuple[np.ndarray, np.ndarray]:
@@ -124,16 +147,24 @@ def draw(messages: dict, at: int, path: Path, title: str) -> None:
             offset, turn = _origin(visual)
             _box(axes, position + rotation @ offset, [float(v) for v in box.get("size").split()], rotation @ turn,
                  (0.78, 0.80, 0.85))
+    from kp_promp.ros.visualization import CYLINDER, SPHERE
     (_, scene), *_ = messages["/kp_viz/scene"]
     for marker in scene.markers[1:]:
         frame_position, frame_rotation = poses.get(marker.header.frame_id, (np.zeros(3), np.eye(3)))
         p = marker.pose.position
         center = frame_position + frame_rotation @ np.array([p.x, p.y, p.z])
         color = (marker.color.r, marker.color.g, marker.color.b)
-        _box(axes, center, [marker.scale.x, marker.scale.y, marker.scale.z],
-             frame_rotation @ _matrix(marker.pose.orientation), color, 0.15 if marker.ns == "table" else 0.9)
-    model = [m for t, m in messages["/kp_viz/model"] if t <= at][-1]
-    for marker in model.markers[1:]:
+        size = [marker.scale.x, marker.scale.y, marker.scale.z]
+        rotation = frame_rotation @ _matrix(marker.pose.orientation)
+        alpha = 0.15 if marker.ns == "table" else 0.9 * marker.color.a
+        if marker.type == CYLINDER:
+            _cylinder(axes, center, size, rotation, color, alpha)
+        elif marker.type == SPHERE:
+            _sphere(axes, center, size, color, alpha)
+        else:
+            _box(axes, center, size, rotation, color, alpha)
+    models = [m for t, m in messages.get("/kp_viz/model", []) if t <= at]
+    for marker in models[-1].markers[1:] if models else []:
         points = np.array([[q.x, q.y, q.z] for q in marker.points]).reshape(-1, 3)
         color = (marker.color.r, marker.color.g, marker.color.b)
         if marker.ns == "mean_path":
@@ -158,9 +189,11 @@ def main(argv=None) -> int:
     parser.add_argument("bag", type=Path)
     parser.add_argument("--model", type=Path, required=True, help="the model document shown (as if latched)")
     parser.add_argument("--time", type=float, default=6.0, help="seconds of log time into the bag")
+    parser.add_argument("--scene", default="drill", choices=("drill", "peg_in_hole", "plate_pushing"),
+                        help="the objects drawn (the recorder's scene parameter)")
     parser.add_argument("-o", "--output", type=Path, required=True)
     args = parser.parse_args(argv)
-    messages, first = derive(args.bag, args.model)
+    messages, first = derive(args.bag, args.model, args.scene)
     draw(messages, first + int(args.time * 1e9), args.output,
          f"{args.bag.name} at {args.time:g} s: /tf, /robot_description (boxes), /kp_viz/scene, /kp_viz/model")
     print(f"wrote {args.output}")
