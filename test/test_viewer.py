@@ -307,6 +307,48 @@ def test_bad_input_gets_an_error_and_the_viewer_serves_another_client(ros, teach
     assert viewer.alive()
 
 
+def test_the_plate_scene_is_drawn_where_its_pose_puts_the_plate(ros, launch):
+    """scene:=plate_pushing: the plate scene's markers, and the plate's pose (forwarded although ``frames`` is the
+    default [drill]: the scene adds its frames) a transform of the frame the plate is drawn in."""
+    from geometry_msgs.msg import PoseStamped
+
+    from kp_promp.ros.common import RELIABLE
+    from kp_promp.ros.visualization import SCENES
+    viewer, port = start_viewer(launch, "-p", "scene:=plate_pushing")
+    spin = Spin(ros)
+    plates = ros.node.create_publisher(PoseStamped, "/plate/pose", RELIABLE)
+    pose = PoseStamped()
+    pose.header.frame_id, pose.pose.orientation.w = "panda_link0", 1.0
+    pose.pose.position.x, pose.pose.position.y = 0.5, -0.2
+
+    def publish():
+        plates.publish(pose)
+        spin.step()
+
+    client = FoxgloveClient(port)
+    try:
+        assert client.wait(lambda: "/kp_viz/scene" in client.channels, 20.0, spin.step)
+        client.subscribe("/kp_viz/scene")  # latched: its last message comes at once
+        assert client.wait(lambda: client.messages("/kp_viz/scene"), 10.0, spin.step)
+        scene = channel_decoder(client, "/kp_viz/scene")(client.messages("/kp_viz/scene")[-1][1])
+        assert [(m.ns, m.type, m.header.frame_id) for m in scene.markers[1:]] == [
+            (part.ns, part.kind, part.frame) for part in SCENES["plate_pushing"].parts]
+        assert client.wait(lambda: "/tf" in client.channels, 20.0, publish), viewer.output()  # at the first pose
+        client.subscribe("/tf")
+        tf = channel_decoder(client, "/tf")
+
+        def plate():
+            return [_transforms(tf(p))["plate"] for _, p in client.messages("/tf") if "plate" in _transforms(tf(p))]
+
+        assert client.wait(plate, 20.0, publish)
+        transform = plate()[0]
+        t = transform.transform.translation
+        assert transform.header.frame_id == "panda_link0" and np.allclose([t.x, t.y, t.z], [0.5, -0.2, 0.0], atol=1e-12)
+    finally:
+        client.close()
+    assert viewer.alive()
+
+
 def test_a_bad_parameter_or_a_port_in_use_is_a_configuration_error(launch):
     command = ("kp_viewer",) if (VENV_BIN / "kp_viewer").exists() else ("python", "-m", "kp_promp.ros.viewer")
     bad = launch(*command, "--ros-args", "-p", "port:=70000")
