@@ -104,8 +104,10 @@ def _vector(v) -> np.ndarray:
     return np.array([v.x, v.y, v.z])
 
 
-def check_tf(messages, tf_divider: int = 10) -> int:
+def check_tf(messages, tf_divider: int = 10, frames=("drill",)) -> int:
     """``/tf`` holds the forward kinematics of the recorded joint states; returns how many arm transforms it has.
+
+    The messages of the task ``frames`` (from their poses) aside, every message is the arm's.
 
     Each arm message is stamped and logged at the log time of a joint state; chained down the tree
     (with ``/tf_static``) it gives the hand's pose Pinocchio computes from that state, to 1e-9. One
@@ -121,7 +123,7 @@ def check_tf(messages, tf_divider: int = 10) -> int:
         new_stamps += _ns(state.header.stamp) != last
         last = _ns(state.header.stamp)
     robot = PandaModel()
-    arm = [message for message in messages["/tf"] if message[1].transforms[0].child_frame_id != "drill"]
+    arm = [message for message in messages["/tf"] if message[1].transforms[0].child_frame_id not in frames]
     assert len(arm) == math.ceil(new_stamps / tf_divider) > 0
     joints = set(link_kinematics()[0])
     for log_time, message in arm:
@@ -181,12 +183,13 @@ def check_scene(messages, scene: str = "drill") -> None:
         assert np.allclose([marker.color.r, marker.color.g, marker.color.b, marker.color.a], part.color), part.name
 
 
-def check_bag_draws_in_foxglove(path: Path) -> dict:
-    """A bag the package recorded holds the derived channels (what test_integration checks of make demo's bags)."""
+def check_bag_draws_in_foxglove(path: Path, scene: str = "drill", tf_divider: int = 10) -> dict:
+    """A bag the package recorded with ``scene`` and ``tf_divider`` holds the derived channels (what
+    test_integration checks of make demo's bags)."""
     messages, channels, _ = decode_bag(path)
-    check_tf(messages)
+    check_tf(messages, tf_divider, frames=("drill", *viz.SCENES[scene].frames))
     check_description(messages, channels)
-    check_scene(messages)
+    check_scene(messages, scene)
     return messages
 
 
@@ -594,12 +597,10 @@ def test_a_recorder_of_the_plate_scene_draws_the_plate_where_its_poses_put_it(ro
 
     assert ros.spin_until(publish, 30.0)
     assert recorder.stop() == 0, recorder.output()
-    messages, _, _ = decode_bag(path)
-    check_scene(messages, "plate_pushing")
+    messages = check_bag_draws_in_foxglove(path, "plate_pushing", tf_divider=1)
     plate = [t for _, m in messages["/tf"] for t in m.transforms if t.child_frame_id == "plate"]
     recorded = messages["/plate/pose"]
-    stamps = {_ns(state.header.stamp) for _, state in messages["/joint_states"]}  # a repeated stamp: not drawn again
-    assert len(plate) == len(recorded) >= 20 and len(messages["/tf"]) == len(plate) + len(stamps)
+    assert len(plate) == len(recorded) >= 20
     for transform, (_, pose) in zip(plate, recorded):
         assert transform.header.frame_id == "panda_link0"
         assert np.allclose(_vector(transform.transform.translation), _vector(pose.pose.position), atol=1e-12)
