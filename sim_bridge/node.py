@@ -86,10 +86,16 @@ the arm; the next command returns to strict lockstep. Without hand wrenches and 
 still.
 
 ``realtime``: a thread steps the physics on the wall clock and holds the last command. It logs
-the real-time factor and overruns every ``report_period`` s. Communication watchdog, as on the
-real robot: once commands have arrived, a gap longer than ``watchdog_timeout`` engages the
-brakes (commands ignored, strong joint damping) and logs it; the next valid command releases
-them. Until the first command the arm floats in gravity compensation (teaching).
+the real-time factor and overruns every ``report_period`` s and publishes, on
+``sim/control_stats`` (std_msgs/String, JSON), how the controller kept up in that ``window``
+(begin, end: system clock), measured as a robot's control interface sees it (libfranka counts
+the same for its command success rate): ``periods`` (joint states published), ``missed``
+(states no command arrived for before the next state) and ``latency_us`` (per answered state:
+from its publication to the first command after it, wall clock: two DDS hops and the
+controller's cycle, an upper bound of the controller's own latency). Communication watchdog,
+as on the real robot: once commands have arrived, a gap longer than ``watchdog_timeout``
+engages the brakes (commands ignored, strong joint damping) and logs it; the next valid command
+releases them. Until the first command the arm floats in gravity compensation (teaching).
 
 QoS, chosen so that nothing the tests rely on can be lost and any subscriber matches
 ------------------------------------------------------------------------------------
@@ -282,6 +288,9 @@ class SimBridgeNode(Node):
         self._republish_timer = (self.create_timer(self._settings["lockstep_republish_period"], self._republish)
                                  if self.mode == "lockstep" else None)
         self._report = _PacingReport(self.get_logger(), self._settings["report_period"], self.scene.control_period)
+        self._command_timing = _CommandTiming()
+        self._stats_pub = (self.create_publisher(String, "sim/control_stats", _RELIABLE)
+                           if self.mode == "realtime" else None)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._pacer = threading.Thread(target=self._pace, name="sim_bridge_pacer", daemon=True)
         self._pacer.start()
@@ -369,6 +378,7 @@ class SimBridgeNode(Node):
         with self._lock:
             self._inputs.command = torque
             self._inputs.last_command_wall = time.monotonic()
+            self._command_timing.command_arrived(self._inputs.last_command_wall)
             if self.scene.braked:
                 self.scene.brake(False)
                 self.get_logger().info("effort commands resumed: brakes released")
@@ -542,11 +552,16 @@ class SimBridgeNode(Node):
                         if self.context.ok():
                             raise
                         return  # shut down between the check and the publication
+                    if self._stats_pub is not None:
+                        self._command_timing.state_published(self._last_step_wall)
             if not running:
                 deadline = time.monotonic()
                 self._stop.wait(0.01)
                 continue
-            self._report.step(time.monotonic() - deadline)
+            if self._report.step(time.monotonic() - deadline) and self._stats_pub is not None:
+                with self._lock:
+                    window = self._command_timing.take_window()
+                self._stats_pub.publish(String(data=json.dumps(window)))
             deadline += period
             delay = deadline - time.monotonic()
             if delay > 0.0:
@@ -609,7 +624,8 @@ class _PacingReport:
         self._steps = self._overruns = 0
         self._worst = 0.0
 
-    def step(self, lateness: float) -> None:
+    def step(self, lateness: float) -> bool:
+        """Count one step that began ``lateness`` s after its deadline; True when it reported."""
         self._steps += 1
         if lateness > self._control_period:
             self._overruns += 1
@@ -624,6 +640,45 @@ class _PacingReport:
             else:
                 self._logger.info(text)
             self.restart()
+            return True
+        return False
+
+
+class _CommandTiming:
+    """How the controller keeps up, as the robot sees it: per published joint state, whether a command
+    arrived before the next state and how long after the state the first one came (wall clock, s)."""
+
+    def __init__(self):
+        self._state_wall: float | None = None
+        self._answered = True
+        self._periods = self._missed = 0
+        self._latencies: list[float] = []
+        self._since = time.time()
+
+    def state_published(self, wall: float) -> None:
+        if self._state_wall is not None:
+            self._periods += 1
+            self._missed += not self._answered
+        self._state_wall, self._answered = wall, False
+
+    def command_arrived(self, wall: float) -> None:
+        if self._state_wall is not None and not self._answered:
+            self._latencies.append(wall - self._state_wall)
+            self._answered = True
+
+    def take_window(self) -> dict[str, Any]:
+        """The window since the last call, and start a new one.
+
+        ``window``: its begin and end (s, system clock, for other processes to align), ``periods``,
+        ``missed``, ``latency_us``.
+        """
+        now = time.time()
+        window = {"window": [self._since, now], "periods": self._periods, "missed": self._missed,
+                  "latency_us": [round(1e6 * latency, 1) for latency in self._latencies]}
+        self._periods = self._missed = 0
+        self._latencies = []
+        self._since = now
+        return window
 
 
 def _stamp(t: float) -> Time:

@@ -21,7 +21,7 @@ from std_srvs.srv import SetBool, Trigger
 from kp_promp.robot import PandaModel
 from sim_bridge.camera import CameraConfig
 from sim_bridge.lockstep import LockstepDriver
-from sim_bridge.node import PARAMETERS
+from sim_bridge.node import PARAMETERS, _CommandTiming
 from sim_bridge.scenarios import START_CONFIGURATIONS, make_scenario
 from sim_bridge.sim import PandaScene
 from sim_bridge.teacher import teaching_plan
@@ -158,6 +158,36 @@ def test_invalid_commands_do_not_move_the_arm_in_realtime(ros, launch):
         ros.spin_for(0.01)
     assert states.position[0] - start[0] > 0.01
     assert "rejected effort command" in sim.output()
+
+
+def test_command_timing_counts_each_state_once():
+    """sim/control_stats' accounting: a state is answered by the first command after it, else missed."""
+    timing = _CommandTiming()
+    timing.command_arrived(0.5)  # before any state: nothing to answer
+    for wall, kind in ((1.0, "state"), (1.0004, "command"), (1.0006, "command"), (1.001, "state"),
+                       (1.002, "state"), (1.0021, "command"), (1.003, "state")):
+        (timing.state_published if kind == "state" else timing.command_arrived)(wall)
+    window = timing.take_window()
+    assert (window["periods"], window["missed"]) == (3, 1)  # the state of 1.003 is still open
+    np.testing.assert_allclose(window["latency_us"], [400.0, 100.0], atol=0.1)
+    assert timing.take_window()["periods"] == 0
+
+
+def test_realtime_sim_publishes_how_the_controller_kept_up(ros, launch):
+    launch("sim_bridge", "--ros-args", "-p", "mode:=realtime", "-p", "report_period:=0.2")
+    windows = []
+    ros.node.create_subscription(String, "/sim/control_stats", lambda m: windows.append(json.loads(m.data)), RELIABLE)
+    assert ros.spin_until(lambda: windows, 15.0), "no sim/control_stats"
+    idle = windows[-1]
+    assert idle["periods"] > 50 and idle["missed"] == idle["periods"] and idle["latency_us"] == []
+    pub = publisher(ros, Float64MultiArray, "/effort_controller/commands")
+    ros.node.create_subscription(JointState, "/joint_states", lambda m: pub.publish(command(np.zeros(7))), RELIABLE)
+    count = len(windows)
+    assert ros.spin_until(lambda: len(windows) > count + 1, 15.0)
+    answered = windows[-1]  # a whole window with a responder: each answered state has its latency
+    assert len(answered["latency_us"]) == answered["periods"] - answered["missed"] > 0
+    begin, end = answered["window"]
+    assert all(0.0 < latency < 1e6 * (end - begin) for latency in answered["latency_us"])
 
 
 def test_watchdog_brakes_when_commands_stop(ros, launch):
