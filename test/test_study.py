@@ -51,7 +51,8 @@ def test_ft_participants_stop_only_where_the_gripper_acts():
 
 
 def scripted_run(destination: str, grasp_force: float = 30.0):
-    """Grasp the drill of demo1 with a joint impedance, lift it, carry it and open the hand."""
+    """Grasp the drill of demo1 with a joint impedance, lift it, carry it to ``destination`` ("box": into T1,
+    "table": beside it, "lift": nowhere, where it was lifted) and open the hand."""
     scenario = make_scenario("demo1")
     robot = PandaModel()
     q = solve_ik(robot, scenario.drill * PREGRASP_IN_DRILL, READY_CONFIGURATION)
@@ -59,7 +60,8 @@ def scripted_run(destination: str, grasp_force: float = 30.0):
     controller = JointImpedanceIK(q, scene.control_period, model=robot)
     grasp = scenario.drill * GRASP_IN_DRILL
     lifted = grasp.translated([0.0, 0.0, 0.10])
-    path = {"box": [ABOVE_BOX_POSES["T1"], RELEASE_POSES["T1"]], "table": [lifted.translated([0.0, 0.25, 0.0])]}
+    path = {"box": [ABOVE_BOX_POSES["T1"], RELEASE_POSES["T1"]], "table": [lifted.translated([0.0, 0.25, 0.0])],
+            "lift": [lifted]}
     legs = [(scene.tcp_pose(), grasp, None), (grasp, grasp, True), (grasp, lifted, None)]
     for start, end in zip([lifted] + path[destination][:-1], path[destination]):
         legs.append((start, end, None))
@@ -87,7 +89,7 @@ def test_scoring_detects_a_missed_box_in_the_sim():
 
 
 def test_scoring_detects_a_dropped_drill_in_the_sim():
-    score = scripted_run("box", grasp_force=2.0)  # too weak to carry the 1 kg drill: it slips out
+    score = scripted_run("lift", grasp_force=2.0)  # too weak to carry the 1 kg drill: it slips out
     assert not score.grasp and score.reason == "dropped or not lifted"
 
 
