@@ -3,6 +3,8 @@
 # Ranges: kp_promp/ros/learner.py PARAMETER_SPECS; all but frames are read at each use (settable at run time).
 kp_learner:
   ros__parameters:
+    # prefix of the joint and link names (franka_ros2's FR3: fr3): poses and the mean path in <prefix>_link0 (read-only)
+    joint_prefix: panda
     # folder of the demonstration files
     demo_dir: demos
     # demonstration files are <prefix>NNN.json

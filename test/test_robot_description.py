@@ -4,7 +4,8 @@ import json
 
 import numpy as np
 import yaml
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -23,6 +24,7 @@ class Fr3Robot:
 
     def __init__(self, ros):
         self.q = READY_CONFIGURATION.copy()
+        self.drill_x = 0.5
         self.published: dict[float, np.ndarray] = {}  # stamp (s) -> the q published with it
         self.joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
         self.drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
@@ -37,7 +39,7 @@ class Fr3Robot:
         self.joints.publish(state)
         pose = PoseStamped()
         pose.header.frame_id, pose.header.stamp = FR3.base_frame, stamp
-        pose.pose.position.x, pose.pose.orientation.w = 0.5, 1.0
+        pose.pose.position.x, pose.pose.orientation.w = self.drill_x, 1.0
         self.drill.publish(pose)
 
 
@@ -59,6 +61,8 @@ def test_recorder_with_the_fr3_prefix_and_its_urdf_as_a_parameter(ros, launch, t
     events = []
     ros.node.create_subscription(String, "/kp_recorder/events", lambda m: events.append(json.loads(m.data)),
                                  RELIABLE)
+    keys = []
+    ros.node.create_subscription(PoseArray, "/kp_recorder/key_positions", keys.append, LATCHED)
     robot = Fr3Robot(ros)
     assert ros.spin_until(lambda: robot.joints.get_subscription_count() > 0, 20), recorder.output()
     answers = teach(ros, robot)
@@ -73,6 +77,17 @@ def test_recorder_with_the_fr3_prefix_and_its_urdf_as_a_parameter(ros, launch, t
     for key, q in zip(demo.key_poses, used):  # the forward kinematics of the FR3 state each insert used
         np.testing.assert_allclose(key.pose.position, model.forward_kinematics(q)[0], atol=1e-9)
     np.testing.assert_allclose(demo.frames["drill"].position, [0.5, 0.0, 0.0])
+    assert keys and {m.header.frame_id for m in keys} == {FR3.base_frame}
+    # a second demonstration, then the learner of an FR3: poses and mean path in fr3_link0
+    assert all(a.success for a in teach(ros, robot)) and ros.call(Trigger, "/kp_recorder/finish_demo").success
+    paths = []
+    ros.node.create_subscription(PathMsg, "/kp_learner/mean_path", paths.append, LATCHED)
+    learner = launch("kp_learner", "--ros-args", "-p", f"demo_dir:={tmp_path / 'demos'}", "-p", "joint_prefix:=fr3")
+    assert ros.spin_until(lambda: ros.call(Trigger, "/kp_learner/learn").success, 20), learner.output()
+    assert ros.spin_until(lambda: paths, 10) and paths[-1].header.frame_id == FR3.base_frame
+    robot.drill_x = 0.6  # a drill pose in fr3_link0 that moved: the learner takes it and updates the path
+    assert ros.spin_until(lambda: len(paths) > 1, 10), learner.output()
+    assert paths[-1].header.frame_id == FR3.base_frame and "ignored a pose" not in learner.output()
 
 
 def test_an_fr3_recorder_waits_for_robot_description_and_refuses_a_bad_one(ros, launch, tmp_path):

@@ -7,11 +7,12 @@ srv ``~/learn``      std_srvs/Trigger: learn from every ``<prefix>NNN.json`` in 
                      published and the response says which file and field is wrong.
 pub ``~/model``      std_msgs/String (latched): the model document (JSON, as ``kp-promp learn``
                      writes it), so a controller started later gets it.
-pub ``~/mean_path``  nav_msgs/Path (latched): the mean trajectory in ``panda_link0`` for the
+pub ``~/mean_path``  nav_msgs/Path (latched): the mean trajectory in ``<joint_prefix>_link0`` for the
                      latest task frame poses (``<frame>/pose``), or those of the last
                      demonstration until one arrives, and the last demonstration's context;
                      updated when a frame moves more than ``path_update_distance``.
-sub ``<frame>/pose`` geometry_msgs/PoseStamped for each name in ``frames`` (best effort).
+sub ``<frame>/pose`` geometry_msgs/PoseStamped for each name in ``frames`` (best effort), in
+                     ``<joint_prefix>_link0`` (``joint_prefix`` as the other nodes': panda, fr3).
 sub ``kp_recorder/events`` std_msgs/String: with ``learn_on_finish`` the learner learns after
                      every successful ``finish_demo``. Topic names are relative (in the root
                      namespace ``/<frame>/pose``, ``/kp_recorder/events``).
@@ -44,9 +45,10 @@ from std_srvs.srv import Trigger
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.documents import parse_json
 from kp_promp.model import KPModel, Regularization, learn
-from kp_promp.robot import BASE_FRAME
+from kp_promp.robot import FrankaNames
 from kp_promp.ros.common import LATCHED, RELIABLE, SENSOR, ThrottledLog, frame_pose_from_msg, pose_to_msg, run_node
 from kp_promp.ros.parameters import Spec, declare_parameters
+from kp_promp.ros.description import DESCRIPTION_SPECS
 from kp_promp.ros.recorder import file_prefix_problem, frames_problem
 from kp_promp.transforms import Pose
 
@@ -62,6 +64,7 @@ def _limits_problem(values: list[float]) -> str | None:
 #: The parameters (docs/design.md, kp_learner); config/kp_learner.yaml holds the same defaults. All but
 #: ``frames`` (the pose subscriptions) are read when they are used: at each ~/learn, at each mean path.
 PARAMETER_SPECS: dict[str, Spec] = {
+    "joint_prefix": DESCRIPTION_SPECS["joint_prefix"],
     "demo_dir": Spec("demos", "folder of the demonstration files",
                      check=lambda v: None if v.strip() else "must name a folder"),
     "file_prefix": Spec("demo_", "demonstration files are <prefix>NNN.json", check=file_prefix_problem,
@@ -95,6 +98,7 @@ class LearnerNode(Node):
         super().__init__("kp_learner")
         declare_parameters(self, PARAMETER_SPECS)
         self.frames = [f for f in self.get_parameter("frames").value if f]
+        self.base_frame = FrankaNames(self.get_parameter("joint_prefix").value).base_frame
         self.model: KPModel | None = None
         self._log = ThrottledLog(self)
         self._frame_poses: dict[str, Pose] = {}
@@ -189,7 +193,7 @@ class LearnerNode(Node):
 
     def _on_frame(self, name: str, message: PoseStamped) -> None:
         try:
-            pose = frame_pose_from_msg(message, name)
+            pose = frame_pose_from_msg(message, name, self.base_frame)
         except ValueError as error:
             self._log.warn(f"frame_{name}", f"ignored a pose of {name}: {error}")
             return
@@ -209,7 +213,7 @@ class LearnerNode(Node):
             self._log.warn("path", f"no mean path: {error}")
             return
         message = PathMsg()
-        message.header.frame_id = BASE_FRAME
+        message.header.frame_id = self.base_frame
         message.header.stamp = self.get_clock().now().to_msg()
         for position in mean:
             pose = PoseStamped()

@@ -90,7 +90,6 @@ from std_srvs.srv import Trigger
 from kp_promp.context import context_objects, context_problem, context_values
 from kp_promp.demonstration import Demonstration, KeyPose, pose_from_document
 from kp_promp.documents import atomic_write_json, read_json, remove_temporaries
-from kp_promp.robot import BASE_FRAME
 from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
                                  pose_to_msg, run_node, stamp_seconds)
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
@@ -499,7 +498,7 @@ class RecorderNode(Node):
 
     def _publish_keys(self) -> None:
         message = PoseArray()
-        message.header.frame_id = BASE_FRAME
+        message.header.frame_id = self.robot.names.base_frame
         message.header.stamp = self.get_clock().now().to_msg()
         if self._demo is not None:
             message.poses = [pose_to_msg(k.pose) for k in self._demo["keys"]]
