@@ -126,10 +126,11 @@ def _add_hole_block(world: mujoco.MjsBody) -> None:
     half_t = 0.0015
     half_slope = CHAMFER / np.sqrt(2.0)
     for k, angle in enumerate(2 * np.pi * np.arange(HOLE_SIDES) / HOLE_SIDES):
-        # the box's x axis is the face's normal into the material (outwards and down), its z axis up the slope
+        # the box's x axis is the face's normal into the material (outwards and down), its z axis up the
+        # slope: turned about z to the face's direction, then tilted about the face's own y (intrinsic "ZY")
         radius = HOLE_RADIUS + CHAMFER / 2 + half_t / np.sqrt(2.0)
         height = BLOCK_TOP - TABLE_TOP - CHAMFER / 2 - half_t / np.sqrt(2.0)
-        turn = Rotation.from_euler("zy", [angle, np.pi / 4])
+        turn = Rotation.from_euler("ZY", [angle, np.pi / 4])
         half_w = (HOLE_RADIUS + CHAMFER) * np.tan(np.pi / HOLE_SIDES) * 1.05
         world_geom(body, **block, name=f"hole_chamfer{k}", size=[half_t, half_w, half_slope],
                    pos=[radius * np.cos(angle), radius * np.sin(angle), height], quat=mj_quat(turn.as_quat()))

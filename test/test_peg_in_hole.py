@@ -55,6 +55,30 @@ def test_the_hole_is_a_tight_fit_for_the_peg():
     assert 0.0 < faces < corners <= 0.001
 
 
+def test_every_chamfer_face_slopes_45_degrees_up_and_towards_the_axis():
+    """The hole-side face of each chamfer box (its -x face) faces the hole's axis and up at 45 degrees, and
+    lies on the cone of the lead-in: from HOLE_RADIUS at CHAMFER below the top to HOLE_RADIUS + CHAMFER
+    at the top. (Tilted about the world's y axis instead of the face's own, the faces at 90 and 270
+    degrees stood vertical and the one at 180 degrees overhung the hole.)"""
+    scene = PegInHoleScene("peg1")
+    model, data = scene.model, scene.data
+    faces = [g for g in range(model.ngeom) if model.geom(g).name.startswith("hole_chamfer")]
+    assert len(faces) == 24
+    for g in faces:
+        k = int(model.geom(g).name.removeprefix("hole_chamfer"))
+        angle = 2 * np.pi * k / 24
+        inwards = -np.array([np.cos(angle), np.sin(angle), 0.0])
+        rotation, half = data.geom_xmat[g].reshape(3, 3), model.geom_size[g]
+        normal = -rotation[:, 0]  # of the face towards the hole
+        np.testing.assert_allclose(normal, (inwards + [0.0, 0.0, 1.0]) / np.sqrt(2.0), atol=1e-12,
+                                   err_msg=model.geom(g).name)
+        centre = data.geom_xpos[g] + half[0] * normal  # the face's centre, midway down the slope
+        radial = np.hypot(*(centre[:2] - HOLE_CENTER))
+        assert radial == pytest.approx(HOLE_RADIUS + CHAMFER / 2, abs=1e-12)
+        assert centre[2] == pytest.approx(BLOCK_TOP - CHAMFER / 2, abs=1e-12)
+        assert 2 * half[2] == pytest.approx(CHAMFER * np.sqrt(2.0), abs=1e-12), "the slope spans the chamfer"
+
+
 def test_the_hand_holds_the_peg_and_the_drill_scene_is_unchanged():
     scene = PegInHoleScene("pegtest3")
     run_for(scene, 0.5)

@@ -225,9 +225,9 @@ def _hole_block() -> list[ScenePart]:
     half_w = (_HOLE_RADIUS + _CHAMFER) * math.tan(math.pi / _HOLE_SIDES) * 1.05
     tilt = (0.0, math.sin(math.pi / 8), 0.0, math.cos(math.pi / 8))  # 45 degrees about y
     for k, a in enumerate(2 * math.pi * np.arange(_HOLE_SIDES) / _HOLE_SIDES):
-        # the sim's Rotation.from_euler("zy", [a, pi / 4]): extrinsic, the turn about z first
+        # the sim's Rotation.from_euler("ZY", [a, pi / 4]): turned about z, then tilted about the face's own y
         parts.append(_hole_part(f"hole_chamfer{k}", (radius * math.cos(a), radius * math.sin(a), height),
-                                (half_t, half_w, half_slope), quat.multiply(tilt, _z_turn(a))))
+                                (half_t, half_w, half_slope), quat.multiply(_z_turn(a), tilt)))
     inner = _HOLE_RADIUS + _CHAMFER + 0.001
     half_x, half_h = (_BLOCK_HALF - inner) / 2, _HOLE_DEPTH / 2
     for side, size, center in (("x+", (half_x, _BLOCK_HALF, half_h), (inner + half_x, 0.0, bottom + half_h)),
