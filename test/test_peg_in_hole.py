@@ -176,31 +176,24 @@ def test_shoved_reproductions_from_unseen_starts_insert_without_touching_the_obs
     assert all(t is not None for t in result.recovery_time), "and it comes back"
 
 
-def test_a_shove_while_inserting_fails_with_the_clock_phase_and_inserts_with_phase_slowing(model):
-    """The table's failure (pegtest10, seed 9): a shove as the insertion begins leaves the dry peg on the block's
-    top, off the chamfer, pressed down by the reference that descends with the clock (an oiled peg slides in
-    from there, with these shoves). With phase slowing
-    (kp_promp.phase) the reference waits while the arm is off its distribution, and the same shoves insert."""
-    dry = run_trial(model, "pegtest10", seed=9)
-    assert not dry.inserted and abs(dry.depth) < 0.001
-    assert HOLE_RADIUS + CHAMFER < dry.lateral_error < 0.02
-    oiled = run_trial(model, "pegtest10", seed=9, peg_friction=0.15)  # (with seed 100's shoves it does not: README)
-    assert oiled.inserted and oiled.obstacle_contacts == 0
-    slowed = run_trial(model, "pegtest10", seed=9, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
-    assert slowed.shoves == dry.shoves
+@pytest.mark.parametrize("scenario, seed", [("pegtest1", 100), ("pegtest9", 108)])
+def test_a_shove_while_inserting_fails_with_the_clock_phase_and_inserts_with_phase_slowing(model, scenario, seed):
+    """The table's two failures (``--seed 100``): a shove as the peg leaves its stop above the hole pushes it
+    beyond the chamfer while the reference descends with the clock; it ends pressed onto the block's top,
+    18-21 mm off the axis, held there by dry friction. With phase slowing (kp_promp.phase) the reference
+    waits while the arm is off its distribution, and the same shoves insert."""
+    clock = run_trial(model, scenario, seed)
+    assert not clock.inserted and abs(clock.depth) < 0.001 and clock.obstacle_contacts == 0
+    assert HOLE_RADIUS + CHAMFER < clock.lateral_error < 0.03
+    insertion = model.timing.total - model.timing.durations[-1]  # the stop above the hole ends (5.65 s)
+    assert insertion < clock.shoves[1]["start"] < insertion + 0.2, "the shove comes as the insertion begins"
+    slowed = run_trial(model, scenario, seed, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
+    assert slowed.shoves == clock.shoves
     assert slowed.success and slowed.inserted and slowed.obstacle_contacts == 0 and slowed.arm_obstacle_contacts == 0
     assert slowed.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
     assert slowed.lateral_error < HOLE_RADIUS - PEG_RADIUS + 1e-4
+    assert max(slowed.max_deviation) > 0.015, "the shoves push the arm off its path"
     assert all(t is not None for t in slowed.recovery_time)
-
-
-@pytest.mark.parametrize("scenario, seed", [("pegtest1", 100), ("pegtest9", 108)])
-def test_seed_100s_failures_insert_with_phase_slowing(model, scenario, seed):
-    """The two trials of ``--seed 100`` that fail with the clock's phase (README) insert with phase slowing."""
-    result = run_trial(model, scenario, seed, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
-    assert result.success and result.obstacle_contacts == 0 and result.arm_obstacle_contacts == 0
-    assert result.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
-    assert max(result.max_deviation) > 0.015, "the shoves push the arm off its path"
 
 
 def test_the_sim_node_runs_the_peg_scene_and_publishes_its_status(ros, launch):
