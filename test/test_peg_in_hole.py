@@ -55,6 +55,30 @@ def test_the_hole_is_a_tight_fit_for_the_peg():
     assert 0.0 < faces < corners <= 0.001
 
 
+def test_every_chamfer_face_slopes_45_degrees_up_and_towards_the_axis():
+    """The hole-side face of each chamfer box (its -x face) faces the hole's axis and up at 45 degrees, and
+    lies on the cone of the lead-in: from HOLE_RADIUS at CHAMFER below the top to HOLE_RADIUS + CHAMFER
+    at the top. (Tilted about the world's y axis instead of the face's own, the faces at 90 and 270
+    degrees stood vertical and the one at 180 degrees overhung the hole.)"""
+    scene = PegInHoleScene("peg1")
+    model, data = scene.model, scene.data
+    faces = [g for g in range(model.ngeom) if model.geom(g).name.startswith("hole_chamfer")]
+    assert len(faces) == 24
+    for g in faces:
+        k = int(model.geom(g).name.removeprefix("hole_chamfer"))
+        angle = 2 * np.pi * k / 24
+        inwards = -np.array([np.cos(angle), np.sin(angle), 0.0])
+        rotation, half = data.geom_xmat[g].reshape(3, 3), model.geom_size[g]
+        normal = -rotation[:, 0]  # of the face towards the hole
+        np.testing.assert_allclose(normal, (inwards + [0.0, 0.0, 1.0]) / np.sqrt(2.0), atol=1e-12,
+                                   err_msg=model.geom(g).name)
+        centre = data.geom_xpos[g] + half[0] * normal  # the face's centre, midway down the slope
+        radial = np.hypot(*(centre[:2] - HOLE_CENTER))
+        assert radial == pytest.approx(HOLE_RADIUS + CHAMFER / 2, abs=1e-12)
+        assert centre[2] == pytest.approx(BLOCK_TOP - CHAMFER / 2, abs=1e-12)
+        assert 2 * half[2] == pytest.approx(CHAMFER * np.sqrt(2.0), abs=1e-12), "the slope spans the chamfer"
+
+
 def test_the_hand_holds_the_peg_and_the_drill_scene_is_unchanged():
     scene = PegInHoleScene("pegtest3")
     run_for(scene, 0.5)
@@ -152,31 +176,24 @@ def test_shoved_reproductions_from_unseen_starts_insert_without_touching_the_obs
     assert all(t is not None for t in result.recovery_time), "and it comes back"
 
 
-def test_a_shove_while_inserting_fails_with_the_clock_phase_and_inserts_with_phase_slowing(model):
-    """The table's failure (pegtest10, seed 9): a shove as the insertion begins leaves the dry peg on the block's
-    top, off the chamfer, pressed down by the reference that descends with the clock (an oiled peg slides in
-    from there, with these shoves). With phase slowing
-    (kp_promp.phase) the reference waits while the arm is off its distribution, and the same shoves insert."""
-    dry = run_trial(model, "pegtest10", seed=9)
-    assert not dry.inserted and abs(dry.depth) < 0.001
-    assert HOLE_RADIUS + CHAMFER < dry.lateral_error < 0.02
-    oiled = run_trial(model, "pegtest10", seed=9, peg_friction=0.15)  # (with seed 100's shoves it does not: README)
-    assert oiled.inserted and oiled.obstacle_contacts == 0
-    slowed = run_trial(model, "pegtest10", seed=9, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
-    assert slowed.shoves == dry.shoves
+@pytest.mark.parametrize("scenario, seed", [("pegtest1", 100), ("pegtest9", 108)])
+def test_a_shove_while_inserting_fails_with_the_clock_phase_and_inserts_with_phase_slowing(model, scenario, seed):
+    """The table's two failures (``--seed 100``): a shove as the peg leaves its stop above the hole pushes it
+    beyond the chamfer while the reference descends with the clock; it ends pressed onto the block's top,
+    18-21 mm off the axis, held there by dry friction. With phase slowing (kp_promp.phase) the reference
+    waits while the arm is off its distribution, and the same shoves insert."""
+    clock = run_trial(model, scenario, seed)
+    assert not clock.inserted and abs(clock.depth) < 0.001 and clock.obstacle_contacts == 0
+    assert HOLE_RADIUS + CHAMFER < clock.lateral_error < 0.03
+    insertion = model.timing.total - model.timing.durations[-1]  # the stop above the hole ends (5.65 s)
+    assert insertion < clock.shoves[1]["start"] < insertion + 0.2, "the shove comes as the insertion begins"
+    slowed = run_trial(model, scenario, seed, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
+    assert slowed.shoves == clock.shoves
     assert slowed.success and slowed.inserted and slowed.obstacle_contacts == 0 and slowed.arm_obstacle_contacts == 0
     assert slowed.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
     assert slowed.lateral_error < HOLE_RADIUS - PEG_RADIUS + 1e-4
+    assert max(slowed.max_deviation) > 0.015, "the shoves push the arm off its path"
     assert all(t is not None for t in slowed.recovery_time)
-
-
-@pytest.mark.parametrize("scenario, seed", [("pegtest1", 100), ("pegtest9", 108)])
-def test_seed_100s_failures_insert_with_phase_slowing(model, scenario, seed):
-    """The two trials of ``--seed 100`` that fail with the clock's phase (README) insert with phase slowing."""
-    result = run_trial(model, scenario, seed, gains=replace(GAINS, phase_slowing_distance=PHASE_SLOWING_DISTANCE))
-    assert result.success and result.obstacle_contacts == 0 and result.arm_obstacle_contacts == 0
-    assert result.depth == pytest.approx(HOLE_DEPTH, abs=INSERTION_TOLERANCE)
-    assert max(result.max_deviation) > 0.015, "the shoves push the arm off its path"
 
 
 def test_the_sim_node_runs_the_peg_scene_and_publishes_its_status(ros, launch):
