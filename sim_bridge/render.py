@@ -35,8 +35,8 @@ from sim_bridge.scenarios import GRASP_IN_DRILL, PREGRASP_IN_DRILL, PUSHER_PARK
 from sim_bridge.sim import PandaScene
 from sim_bridge.tasks import scene_class
 
-__all__ = ["VIEWS", "FrameRecorder", "RenderingUnavailable", "SceneRenderer", "View", "render_replay",
-           "rendering_available", "save_gif", "save_png", "save_png_frames"]
+__all__ = ["VIEWS", "FrameRecorder", "RenderingUnavailable", "SceneRenderer", "View", "render_as_it_runs",
+           "render_replay", "rendering_available", "save_gif", "save_png", "save_png_frames"]
 
 
 class RenderingUnavailable(RuntimeError):
@@ -206,9 +206,13 @@ def render_pusher(path: Path, width: int = 480, height: int = 320, fps: float = 
     return save_gif(recorder.frames, path, fps)
 
 
-def _render_as_it_runs(run: Callable[[Callable[[PandaScene], None]], object], path: Path, width: int, height: int,
-                       fps: float, camera: str) -> Path:
-    """A GIF of ``run(observe)``, which calls ``observe(scene)`` as the scene steps (rendering from the first)."""
+def render_as_it_runs(run: Callable[[Callable[[PandaScene], None]], object], path: Path, width: int = 480,
+                      height: int = 320, fps: float = 10.0, camera: str | View = "workspace") -> Path:
+    """A GIF of ``run(observe)``, which calls ``observe(scene)`` as the scene steps.
+
+    The renderer is made for the first scene ``observe`` is called with and renders that one: a
+    run of several scenes (trials) is rendered by passing ``observe`` to the first one only.
+    """
     recorder = None
     with contextlib.ExitStack() as stack:
         def capture(scene: PandaScene) -> None:
@@ -218,22 +222,24 @@ def _render_as_it_runs(run: Callable[[Callable[[PandaScene], None]], object], pa
             recorder.capture()
 
         run(capture)
+    if recorder is None:
+        raise ValueError("render_as_it_runs: the run observed no step")
     return save_gif(recorder.frames, path, fps)
 
 
 def render_peg(path: Path, width: int = 480, height: int = 320, fps: float = 10.0) -> Path:
     """The first shoved peg-in-hole trial of the README's table (``pegtest1``, seed 0), rendered as it runs."""
     from sim_bridge.peg_trials import learn_peg_model, run_trial  # the learned skill: only for this picture
-    return _render_as_it_runs(lambda observe: run_trial(learn_peg_model(), "pegtest1", 0, observe=observe),
-                              path, width, height, fps, "peg_in_hole")
+    return render_as_it_runs(lambda observe: run_trial(learn_peg_model(), "pegtest1", 0, observe=observe),
+                             path, width, height, fps, "peg_in_hole")
 
 
 def render_plate(path: Path, width: int = 400, height: int = 270, fps: float = 5.0) -> Path:
     """A plate-pushing session of the README (seed 0: a drag, then a nudge mid-push), rendered as it runs."""
     from sim_bridge.plate_trials import learn_plate_model, run_session  # the learned skill: only for this picture
-    return _render_as_it_runs(lambda observe: run_session(learn_plate_model(), seed=0, disturbances=2,
-                                                          observe=observe),
-                              path, width, height, fps, "plate_pushing")
+    return render_as_it_runs(lambda observe: run_session(learn_plate_model(), seed=0, disturbances=2,
+                                                         observe=observe),
+                             path, width, height, fps, "plate_pushing")
 
 
 def main(argv: list[str] | None = None) -> int:

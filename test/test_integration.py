@@ -17,11 +17,30 @@ from kp_promp.ros.bag import bag_summary, read_messages
 from kp_promp.ros.demo import run_demo
 
 
+def check_logged_at_sim_stamps(bag) -> None:
+    """In the order they were written (a recorder's receive order), the bag's joint states are logged at
+    their header stamps and its /clock messages at their times, and neither goes back."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(bag, "rb") as stream:
+        written = [(channel.topic, message.log_time, decoded)
+                   for _, channel, message, decoded in make_reader(stream, decoder_factories=[DecoderFactory()])
+                   .iter_decoded_messages(topics=["/joint_states", "/clock"], log_time_order=False)]
+    stamp = lambda time: time.sec * 10**9 + time.nanosec  # noqa: E731
+    states = [(log, stamp(m.header.stamp)) for topic, log, m in written if topic == "/joint_states"]
+    clocks = [(log, stamp(m.clock)) for topic, log, m in written if topic == "/clock"]
+    assert len(states) > 1000 and clocks, bag
+    assert all(log == header for log, header in states), f"{bag}: a joint state not logged at its stamp"
+    for times in ([log for log, _ in states], [log for log, _ in clocks], [tick for _, tick in clocks]):
+        assert times == sorted(times), f"{bag}: time went back"
+    assert {log for log, _ in clocks} <= {tick for _, tick in clocks}, f"{bag}: a log time off the sim's clock"
+
+
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("e2e") / "demo"
     results = run_demo(out, teach_scenarios=("demo1", "demo3"), runs=("test1", "handover"), render=False,
-                       components=1)
+                       components=1, tasks=("drill",))  # the in-process tasks: test_task_demo.py
     return out, {r.scenario: r for r in results}
 
 
@@ -88,22 +107,9 @@ def test_every_bag_logs_at_the_header_stamps_on_the_sims_clock(demo_run):
     """One clock: in every bag the joint states are logged at their stamps, sim time; in the order they
     were written (the recorder's receive order) their times never go back, also over the teaching
     session's two resets of the sim and each run's reset."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
     out, runs = demo_run
     for bag in [out / "bags" / "teaching.mcap", *(run.mcap for run in runs.values())]:
-        with open(bag, "rb") as stream:
-            written = [(channel.topic, message.log_time, decoded)
-                       for _, channel, message, decoded in make_reader(stream, decoder_factories=[DecoderFactory()])
-                       .iter_decoded_messages(topics=["/joint_states", "/clock"], log_time_order=False)]
-        stamp = lambda time: time.sec * 10**9 + time.nanosec  # noqa: E731
-        states = [(log, stamp(m.header.stamp)) for topic, log, m in written if topic == "/joint_states"]
-        clocks = [(log, stamp(m.clock)) for topic, log, m in written if topic == "/clock"]
-        assert len(states) > 1000 and clocks, bag
-        assert all(log == header for log, header in states), f"{bag}: a joint state not logged at its stamp"
-        for times in ([log for log, _ in states], [log for log, _ in clocks], [tick for _, tick in clocks]):
-            assert times == sorted(times), f"{bag}: time went back"
-        assert {log for log, _ in clocks} <= {tick for _, tick in clocks}, f"{bag}: a log time off the sim's clock"
+        check_logged_at_sim_stamps(bag)
     events = [json.loads(m.data) for _, m, _ in read_messages(out / "bags" / "teaching.mcap", ["/kp_recorder/events"])]
     keys = [e["joint_state_stamp"] for e in events if e["event"] == "insert_here" and e["ok"]]
     assert len(keys) == 10 and keys == sorted(keys), "the key positions of the second demonstration came later"

@@ -1,4 +1,7 @@
-"""``make demo``: teach, learn and control in the MuJoCo simulation, end to end over ROS 2.
+"""``make demo``: teach, learn and control in the MuJoCo simulation: the drill end to end over ROS 2,
+peg-in-hole and plate pushing in-process.
+
+The drill (``--task drill``):
 
 1. Starts the sim (lockstep), the recorder, the learner and the controller as processes.
 2. A scripted teacher (``sim_teacher``) teaches demonstrations through the sim's physics by
@@ -19,10 +22,22 @@ it; the sim's clock runs on across its resets (:mod:`sim_bridge.node`), so they
 are monotonic over the teaching session's resets too. A run's bag may begin before the sim's reset (the
 end of the previous run): a run is its window of stamps from its controller events.
 
-Outputs in ``out/demo/`` (replaced on each run): ``summary.json`` (a list of runs with
+Peg-in-hole and plate pushing (``--task peg_in_hole`` / ``plate_pushing``): taught by the scripted
+teachers through the MuJoCo physics, learned from those files, reproduced (shoved peg trials from
+unseen starts; a plate session with drags and nudges) with the controller ``kp_controller`` wraps,
+lockstep with the real MuJoCo scene, recorded and rendered, all in one process
+(:mod:`sim_bridge.task_demo`, which says why not over ROS). With the drill it runs as a process of
+its own beside the drill's nodes, at the same time (the two share the 2 cores; a decision for the
+demo's wall time; its output goes to ``logs/task_demo.log``).
+
+Outputs in ``out/demo/`` (replaced on each run): ``summary.json`` (a list of runs: the drill's with
 ``scenario``, ``grasp_success``, ``place_success``, ``duration_s``, ``effort``,
-``max_tracking_error_m``, ``mcap``), ``model.json``, ``demos/``, ``bags/``, ``logs/``,
-``plots/`` and ``render/``.
+``max_tracking_error_m``, ``mcap``; then ``peg_in_hole`` with ``trials``, ``inserted``,
+``obstacle_contacts``, ``max_insertion_error_m``, ``per_trial``, and ``plate_pushing`` with
+``disturbances``, ``recovered``, ``final_distance_m``, ``per_disturbance``, see
+:class:`sim_bridge.task_demo.PegDemoResult` and :class:`~sim_bridge.task_demo.PlateDemoResult`),
+``model.json`` and ``model_<task>.json``, ``demos/`` (the drill's; ``demos/<task>/``), ``bags/``,
+``logs/``, ``plots/`` and ``render/``.
 """
 
 from __future__ import annotations
@@ -30,6 +45,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -49,9 +65,11 @@ from kp_promp.ros.bringup import NodeSpec, Supervisor
 from kp_promp.ros.client import RosClient
 from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, pose_from_msg, stamp_seconds
 
-__all__ = ["RunResult", "analyse_run", "main", "run_demo", "run_events"]
+__all__ = ["TASKS", "RunResult", "analyse_run", "main", "run_demo", "run_events"]
 
 ESSENTIAL = ("sim_bridge", "kp_recorder", "kp_learner", "kp_controller")
+#: What ``--task`` chooses from; the last two run in-process (:mod:`sim_bridge.task_demo`).
+TASKS = ("drill", "peg_in_hole", "plate_pushing")
 TEACH_SCENARIOS = tuple(f"demo{k}" for k in range(1, 7))
 RUN_SCENARIOS = ("test1", "handover")
 RUN_TOPICS = ("/joint_states", "/drill/pose", "/sim/drill/true_pose", "/sim/drill/status",
@@ -292,19 +310,59 @@ def render_run(scenario: str, bag: Path, path: Path, fps: float = 8.0) -> Path |
 
 
 def run_demo(out: Path, teach_scenarios: Sequence[str] = TEACH_SCENARIOS, runs: Sequence[str] = RUN_SCENARIOS,
-             teach_seed: int = 0, sim_seed: int = 0, render: bool = True, components: int = 2) -> list[RunResult]:
-    """The whole demo (see the module docstring); returns the scored runs.
+             teach_seed: int = 0, sim_seed: int = 0, render: bool = True, components: int = 2,
+             tasks: Sequence[str] = TASKS) -> list[RunResult]:
+    """The whole demo (see the module docstring); returns the drill's scored runs.
 
     ``components``: mixture components of the learner; the demonstration presets alternate
-    the two boxes, so the default six demonstrations need two (eq. 4).
+    the two boxes, so the default six demonstrations need two (eq. 4). ``tasks``: of
+    :data:`TASKS`; the peg-in-hole and plate-pushing entries are in ``summary.json``.
     """
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown or not tasks:
+        raise ValueError(f"tasks: expected some of {', '.join(TASKS)}, got {list(tasks)}")
     if out.exists():
         shutil.rmtree(out)
     for folder in ("demos", "bags", "logs", "plots", "render"):
         (out / folder).mkdir(parents=True)
     started = time.monotonic()
+    others = [t for t in tasks if t != "drill"]
+    in_process = _start_task_demo(out, others, teach_seed, render) if others else None
+    results, drill_time = [], 0.0
+    try:
+        if "drill" in tasks:
+            results = _run_drill(out, teach_scenarios, runs, teach_seed, sim_seed, render, components)
+            drill_time = time.monotonic() - started
+            _log(f"drill done in {drill_time:.0f} s")
+        entries = _finish_task_demo(out, in_process) if in_process is not None else []
+    finally:
+        if in_process is not None and in_process.poll() is None:  # the drill failed: stop the other tasks too
+            in_process.terminate()
+            in_process.wait()
+    (out / "summary.json").write_text(json.dumps([asdict(r) for r in results] + entries, indent=1) + "\n")
+    if results:
+        print(f"\n{'run':10s} {'grasp':>6s} {'place':>6s} {'duration':>9s} {'effort e':>9s} {'max error':>10s}")
+        for r in results:
+            print(f"{r.scenario:10s} {str(r.grasp_success):>6s} {str(r.place_success):>6s} {r.duration_s:8.2f}s "
+                  f"{r.effort:9.4f} {r.max_tracking_error_m * 1e3:8.1f}mm")
+    for entry in entries:
+        if entry["scenario"] == "peg_in_hole":
+            print(f"peg_in_hole: {entry['inserted']} of {entry['trials']} trials inserted, "
+                  f"{entry['obstacle_contacts']} obstacle contacts, max insertion error "
+                  f"{entry['max_insertion_error_m'] * 1e3:.1f} mm ({entry['wall_time_s']:.0f} s)")
+        else:
+            print(f"plate_pushing: {entry['recovered']} of {entry['disturbances']} disturbances recovered, final "
+                  f"distances {', '.join(f'{d * 1e3:.0f}' for d in entry['final_distance_m'])} mm "
+                  f"({entry['wall_time_s']:.0f} s)")
+    _log(f"done in {time.monotonic() - started:.0f} s; outputs in {out}")
+    _log(f"bags in {out / 'bags'}: open one in Foxglove (Open local file), layout docs/foxglove/kp_promp.json")
+    return results
+
+
+def _run_drill(out: Path, teach_scenarios: Sequence[str], runs: Sequence[str], teach_seed: int, sim_seed: int,
+               render: bool, components: int) -> list[RunResult]:
+    """The drill over ROS: teach, learn, control, then score, plot and render each run."""
     demo = Demo(out, teach_seed, sim_seed, components)
-    results = []
     try:
         demo.teach(teach_scenarios)
         demo.learn()
@@ -314,20 +372,32 @@ def run_demo(out: Path, teach_scenarios: Sequence[str] = TEACH_SCENARIOS, runs: 
     finally:
         demo.close()
     robot = PandaModel()
+    results = []
     for scenario, bag in bags.items():
         result, series = analyse_run(scenario, bag, robot)
         plot_run(result, series, out / "plots" / f"{scenario}.png")
         results.append(result)
         if render:
             render_run(scenario, bag, out / "render" / f"{scenario}.gif")
-    (out / "summary.json").write_text(json.dumps([asdict(r) for r in results], indent=1) + "\n")
-    print(f"\n{'run':10s} {'grasp':>6s} {'place':>6s} {'duration':>9s} {'effort e':>9s} {'max error':>10s}")
-    for r in results:
-        print(f"{r.scenario:10s} {str(r.grasp_success):>6s} {str(r.place_success):>6s} {r.duration_s:8.2f}s "
-              f"{r.effort:9.4f} {r.max_tracking_error_m * 1e3:8.1f}mm")
-    _log(f"done in {time.monotonic() - started:.0f} s; outputs in {out}")
-    _log(f"bags in {out / 'bags'}: open one in Foxglove (Open local file), layout docs/foxglove/kp_promp.json")
     return results
+
+
+def _start_task_demo(out: Path, tasks: Sequence[str], seed: int, render: bool) -> subprocess.Popen:
+    """Start :mod:`sim_bridge.task_demo` for ``tasks`` as a process of its own (output in logs/task_demo.log)."""
+    command = [sys.executable, "-m", "sim_bridge.task_demo", "--out", str(out), "--task", *tasks, "--seed", str(seed),
+               "--json", str(out / "logs" / "task_demo.json"), *([] if render else ["--no-render"])]
+    with open(out / "logs" / "task_demo.log", "wb") as log:
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+    _log(f"{', '.join(tasks)}: running in-process in pid {process.pid} (logs/task_demo.log)")
+    return process
+
+
+def _finish_task_demo(out: Path, process: subprocess.Popen) -> list[dict]:
+    """Wait for the task demo; its summary entries."""
+    if process.wait() != 0:
+        raise RuntimeError(f"the peg-in-hole / plate-pushing demo failed (exit {process.returncode}); see "
+                           f"{out / 'logs' / 'task_demo.log'}")
+    return json.loads((out / "logs" / "task_demo.json").read_text())
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -337,12 +407,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--runs", nargs="+", default=list(RUN_SCENARIOS), help="scenarios to control")
     parser.add_argument("--seed", type=int, default=0, help="teaching style and sim seed")
     parser.add_argument("--components", type=int, default=2, help="mixture components of the learner")
+    parser.add_argument("--task", choices=(*TASKS, "all"), default="all",
+                        help="run one task alone (default: all; the drill over ROS, the others in-process)")
     parser.add_argument("--no-render", action="store_true")
     args = parser.parse_args(argv)
+    tasks = TASKS if args.task == "all" else (args.task,)
     from kp_promp.runtime import single_threaded_blas
     _blas = single_threaded_blas()  # noqa: F841
     try:
-        run_demo(args.out, args.teach, args.runs, args.seed, args.seed, not args.no_render, args.components)
+        run_demo(args.out, args.teach, args.runs, args.seed, args.seed, not args.no_render, args.components, tasks)
     except (RuntimeError, TimeoutError) as error:
         print(f"demo failed: {error}", file=sys.stderr)
         return 1
