@@ -24,13 +24,14 @@ tested over DDS in ``test/test_context_nodes.py`` and ``test/test_peg_in_hole.py
 The bags are written from the observed scene after every physics step, as the sim node publishes
 and a recorder with ``log_time:=sim`` records: ``/clock`` and ``/joint_states`` (the sim node's
 joint names) every step, stamped and logged at sim time; at 30 Hz (the sim's ``ground_truth_rate``)
-``/sim/<task>/status`` (the sim node's JSON), ``/drill/pose`` (the parked drill's true pose) and for
-the plate ``/plate/pose``; the model once at the start (``/kp_learner/model``); the shoves as
-``/sim/hand_wrench`` (at each shove's start and end); ``/kp_demo/events`` (JSON: a trial's start and
-end, shoves, drags, obstacle contacts, and at the end each disturbance's outcome); and the channels
-Foxglove draws (:class:`kp_promp.ros.visualization.DerivedChannels`). The peg trials share one bag
-and one clock: each trial's stamps continue one control period after the previous trial's last, as
-the sim node's clock runs on across resets, so log times never go back. The controller's own topics
+``/sim/<task>/status`` (the sim node's JSON) and the task objects' true poses (``/plate/pose``); the
+model once at the start (``/kp_learner/model``); the shoves as ``/sim/hand_wrench`` (at each shove's
+start and end); ``/kp_demo/events`` (JSON: a trial's start and end, shoves, drags, obstacle
+contacts, and at the end each disturbance's outcome); and the channels Foxglove draws
+(:class:`kp_promp.ros.visualization.DerivedChannels` with the task's ``scene``: the hole block and
+the obstacle, or the plate in its frame). The peg trials share one bag and one clock: each trial's
+stamps continue one control period after the previous trial's last, as the sim node's clock runs
+on across resets, so log times never go back. The controller's own topics
 (``/kp_controller/reference``, its events) are not in these bags: the in-process controller is
 inside the trial functions, which report only the scene.
 
@@ -71,6 +72,7 @@ from sim_bridge.plate_pushing import PLATE_SCENARIO_NAMES
 from sim_bridge.plate_pushing import teach as teach_plate
 from sim_bridge.plate_trials import Recovery, learn_plate_model, run_session
 from sim_bridge.sim import PandaScene
+from sim_bridge.tasks import TASKS as TASK_SCENES
 
 __all__ = ["PEG_DEMOS", "PEG_TRIALS", "PLATE_DEMOS", "PLATE_DISTURBANCES", "TASKS", "PegDemoResult",
            "PlateDemoResult", "SceneBag", "main", "run_peg_in_hole", "run_plate_pushing", "run_tasks",
@@ -110,25 +112,25 @@ class SceneBag:
     path : Path
         The ``.mcap`` file to write.
     task : str
-        ``peg_in_hole`` or ``plate_pushing``: names ``/sim/<task>/status``.
+        ``peg_in_hole`` or ``plate_pushing``: names ``/sim/<task>/status`` and the scene drawn; its
+        scene's :attr:`~sim_bridge.sim.PandaScene.task_objects` have their poses on ``/<name>/pose``.
     model : KPModel
         Written once on ``/kp_learner/model`` at the first observed step.
-    objects : sequence of str
-        Objects whose poses (:meth:`PandaScene.task_poses`) are written on ``/<name>/pose``.
     """
 
-    def __init__(self, path: Path, task: str, model: KPModel, objects: Sequence[str] = ()):
+    def __init__(self, path: Path, task: str, model: KPModel):
         self.path = path
         self.writer = BagWriter(path)
         self._status_topic = f"/sim/{task}/status"
+        objects = TASK_SCENES[task][1].task_objects
         for topic, type_name, qos in (("/clock", "rosgraph_msgs/msg/Clock", RELIABLE),
                                       ("/joint_states", "sensor_msgs/msg/JointState", RELIABLE),
                                       ("/kp_learner/model", _STRING, LATCHED), ("/kp_demo/events", _STRING, RELIABLE),
-                                      (self._status_topic, _STRING, RELIABLE), ("/drill/pose", _POSE, RELIABLE),
+                                      (self._status_topic, _STRING, RELIABLE),
                                       ("/sim/hand_wrench", "geometry_msgs/msg/WrenchStamped", RELIABLE),
                                       *((f"/{name}/pose", _POSE, RELIABLE) for name in objects)):
             self.writer.add_topic(topic, type_name, [qos])
-        self.derived = DerivedChannels(BagSink(self.writer), frames=("drill", *objects))
+        self.derived = DerivedChannels(BagSink(self.writer), frames=(), scene=task)
         self._model = model.to_json()
         self._scene: PandaScene | None = None
         self._offset = 0  # ns added to the scene's time
@@ -163,7 +165,7 @@ class SceneBag:
         if scene.time + 1e-9 >= self._next_truth:
             self._next_truth += 1.0 / TRUTH_RATE
             self._write(self._status_topic, String(data=json.dumps({"stamp": now * 1e-9, **scene.task_status()})), now)
-            for name, pose in (("drill", scene.drill_pose()), *scene.task_poses().items()):
+            for name, pose in scene.task_poses().items():
                 self._write(f"/{name}/pose", self._pose(pose, now), now)
 
     @staticmethod
@@ -364,7 +366,7 @@ def run_plate_pushing(out: Path, demos: int = PLATE_DEMOS, disturbances: int = P
     _log(f"plate_pushing: taught {demos} -> {folder}, learned {model_path.name} "
          f"({time.monotonic() - started:.0f} s)")
     recoveries: list[Recovery] = []
-    with SceneBag(out / "bags" / "plate_pushing.mcap", "plate_pushing", model, objects=("plate",)) as bag:
+    with SceneBag(out / "bags" / "plate_pushing.mcap", "plate_pushing", model) as bag:
         def session(capture: Callable[[PandaScene], None] | None) -> None:
             recoveries.extend(run_session(model, seed, disturbances, observe=_PlateWatch(bag, capture)))
 

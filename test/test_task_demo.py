@@ -89,10 +89,9 @@ def test_peg_summary_counts_the_trials_the_bag_records(peg):
 def test_peg_bag_draws_in_foxglove_on_the_sims_clock(peg):
     _, result, (messages, channels, _) = peg
     check_logged_at_sim_stamps(result.mcap)
-    arm = [m for m in messages["/tf"] if m[1].transforms[0].child_frame_id != "drill"]
-    check_tf({**messages, "/tf": arm})
+    check_tf(messages, frames=())
     check_description(messages, channels)
-    check_scene(messages)
+    check_scene(messages, "peg_in_hole")
     (_, markers), *_ = messages["/kp_viz/model"]
     assert {m.ns for m in markers.markers} >= {"key_positions", "mean_path", "tube_2sigma"}
     assert KPModel.from_json(messages["/kp_learner/model"][0][1].data).to_document() == \
@@ -136,10 +135,9 @@ def test_plate_summary_matches_each_disturbance_and_the_bag(plate):
     check_logged_at_sim_stamps(result.mcap)
     plate_tf = {log: m.transforms[0] for log, m in messages["/tf"] if m.transforms[0].child_frame_id == "plate"}
     assert len(plate_tf) == len(messages["/plate/pose"]) > 10
-    arm = [m for m in messages["/tf"] if m[1].transforms[0].child_frame_id not in ("drill", "plate")]
-    check_tf({**messages, "/tf": arm})
+    check_tf(messages, frames=("plate",))
     check_description(messages, channels)
-    check_scene(messages)
+    check_scene(messages, "plate_pushing")
 
 
 def test_bad_counts_are_refused_before_anything_runs(tmp_path):
