@@ -75,8 +75,8 @@ from sim_bridge.sim import PandaScene
 from sim_bridge.tasks import TASKS as TASK_SCENES
 
 __all__ = ["PEG_DEMOS", "PEG_TRIALS", "PLATE_DEMOS", "PLATE_DISTURBANCES", "TASKS", "PegDemoResult",
-           "PlateDemoResult", "SceneBag", "main", "run_peg_in_hole", "run_plate_pushing", "run_tasks",
-           "teach_demonstrations"]
+           "PlateDemoResult", "SceneBag", "insertion_error", "main", "run_peg_in_hole", "run_plate_pushing",
+           "run_tasks", "teach_demonstrations"]
 
 TASKS = ("peg_in_hole", "plate_pushing")
 PEG_DEMOS = len(PEG_DEMO_SCENARIOS)
