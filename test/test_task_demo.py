@@ -24,6 +24,7 @@ from sim_bridge.peg_in_hole import HOLE_DEPTH
 from sim_bridge.peg_trials import learn_peg_model
 from sim_bridge.plate_pushing import CONTEXT_NAMES
 from sim_bridge.plate_trials import learn_plate_model
+from sim_bridge.render import render_as_it_runs
 from sim_bridge.task_demo import run_peg_in_hole, run_plate_pushing, teach_demonstrations
 
 SEED = 1
@@ -151,4 +152,6 @@ def test_bad_counts_are_refused_before_anything_runs(tmp_path):
         run_demo(tmp_path / "demo", tasks=("drill", "peg"))
     with pytest.raises(SystemExit):
         demo_main(["--task", "peg"])
+    with pytest.raises(ValueError, match="observed no step"):
+        render_as_it_runs(lambda observe: None, tmp_path / "none.gif")
     assert not list(tmp_path.iterdir())
