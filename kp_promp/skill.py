@@ -24,6 +24,13 @@ The skill starts from where the robot is: at ``start`` the weight distribution i
 conditioned on the measured start position and velocity (the first key position and
 the start velocity of ``w``), and that observation is kept when the frames move.
 
+Frozen object poses after a grasp: from the first close action of a run on, until the next
+``start``, new object poses (and contexts) are not fused. While held, the object moves with
+the hand; after the release it lies where it was put, and since the component was chosen
+from the start state (section III-B), fusing its new pose would move the key positions
+of its frame still ahead (a 5 cm step of the handover's reference right after the
+release). The fusion in force at the grasp is kept.
+
 Task context and component (section III-B, eq. 5): ``start`` takes the context ``s`` and
 :meth:`SkillController.set_context` a new one mid-motion; a new context is fused exactly as
 a new object pose (the same :meth:`SkillController.replan`, in the call or on the worker),
@@ -322,7 +329,7 @@ class SkillController:
         """The state of a run before it starts: phase 0, no gripper action done, no fusion yet."""
         self.phase, self._dwell, self._next_action, self._hold = 0.0, 0.0, 0, False
         self._holding_payload, self._closing = self.model.gripper[0] == "closed", False
-        self._grasped = False  # a grasp (close action) of this run holds the object: its pose is not followed
+        self._grasped = False  # a grasp (close action) in this run: the object poses are frozen until the next start
         self.guard.reset()
         self._active: PlanUpdate | None = None
         self._mailbox: PlanUpdate | None = None
@@ -404,11 +411,14 @@ class SkillController:
     def set_frames(self, frame_poses: Mapping[str, Pose]) -> bool:
         """Fuse the frames for new object poses (eq. 6), re-anchor the start, re-time if due.
 
-        Ignored (returns False) while the gripper holds the object it grasped in this run
-        (from a close action to the next open): it then moves with the hand, and following
-        it would drag the skill along. A skill whose gripper is closed from the start (a
-        push with closed fingers) grasped nothing and follows. With a background worker
-        this only checks that every frame has a pose and submits them.
+        Ignored (returns False) from the first grasp (close action) of the run on, until the
+        next ``start``: the object poses stay frozen. While the gripper holds the object it
+        moves with the hand, and following it would drag the skill along; after the release
+        the object lies where it was put (the drill in its box), and fusing that pose again
+        would move the key positions of the object's frame that are still ahead (a step in
+        the reference right after the release). A skill whose gripper is closed from the
+        start (a push with closed fingers) grasped nothing and follows. With a background
+        worker this only checks that every frame has a pose and submits them.
         """
         if self._active is not None and self._grasped:
             return False
@@ -432,8 +442,8 @@ class SkillController:
         taken in the same fusion), as :meth:`set_frames` does for a pose:
         with a background worker it is submitted, else computed here, and the next cycle
         runs on it. Refused (ValueError) before ``start`` and for a context that is not
-        ``context_dim`` finite values. While the gripper holds a grasped object the context
-        is kept for later fusions but nothing is fused (returns False), as for the frames.
+        ``context_dim`` finite values. After a grasp in this run the context is kept but
+        nothing is fused (returns False), as for the frames.
 
         Parameters
         ----------
@@ -521,7 +531,7 @@ class SkillController:
         update = self._mailbox
         if update is self._active:
             return
-        if self._grasped:  # computed from a pose of before the grasp
+        if self._grasped:  # computed from a pose of before the grasp: the poses are frozen
             self._mailbox = self._active
             return
         if update.switch is not None and self.phase > update.switch:  # too late for its timing
@@ -553,7 +563,7 @@ class SkillController:
             # the load is let go at once when opening, carried only once the gripper closed
             self._closing = event.action == "close" and self._dwell > 0.0
             self._holding_payload = event.action == "close" and not self._closing
-            self._grasped = event.action == "close"
+            self._grasped = self._grasped or event.action == "close"  # frozen until the next start
         return tuple(events), self._dwell > 0.0 or self.phase >= knots[-1]
 
     def _update_phase_rate(self, active: PlanUpdate, position: NDArray, dt: float) -> tuple[float, float] | None:

@@ -286,6 +286,29 @@ def test_payload_weight_is_carried_after_the_grasp(model):
     np.testing.assert_allclose(controller._payload_torque(jacobian), 9.81 * jacobian[2])
 
 
+def test_after_the_release_a_moved_object_no_longer_moves_the_reference(model):
+    """The object poses are frozen from the grasp to the next start: the released drill lies in the box."""
+    controller = SkillController(model)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    controller.start(q, dq, {"drill": drill_pose(0.5, -0.3, 0.3)})
+    for knot, action in ((2, "close"), (4, "open")):  # jump to each gripper knot, then wait out its dwell
+        controller.phase = model.basis.knots[knot] - 1e-4
+        assert [e.action for e in controller.step(q, dq).events] == [action]
+        for _ in range(int(round(controller.gains.gripper_dwell / 0.001))):
+            controller.step(q, dq)
+    assert controller.done
+    before, keys = controller.reference_state(), controller.weights.mean[:15].copy()
+    in_the_box = {"drill": drill_pose(0.3, 0.3, -0.5)}
+    # fused again, that pose would move the last key position (a drill-frame part of the mixture)
+    assert np.linalg.norm(controller.replan(in_the_box).weights.mean[12:15] - keys[12:15]) > 2e-3
+    assert not controller.set_frames(in_the_box)
+    controller.step(q, dq)
+    np.testing.assert_allclose(controller.reference_state(), before, atol=1e-12)
+    np.testing.assert_allclose(controller.weights.mean[:15], keys, atol=1e-12)
+    controller.start(q, dq, in_the_box)  # the next run follows the object again
+    assert controller.set_frames({"drill": drill_pose(0.5, -0.3, 0.3)})
+
+
 def test_bounded_gains_keep_the_loop_stable_where_eq_9_goes_negative():
     """Where demos vary a lot eq. 9's K~ can turn negative; the command's gains never do."""
     tracker, weights, basis = tracker_and_weights([1e-6, 1e-6, 5e-2, 1e-6])
