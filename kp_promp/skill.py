@@ -237,7 +237,10 @@ class GripperEvent:
 
 @dataclass(frozen=True)
 class StepResult:
-    """What one control cycle decided (``torque`` is None when nothing may be sent)."""
+    """What one control cycle decided (``torque`` is None when nothing may be sent).
+
+    ``retimed`` is True on the cycle that first runs on a re-timed plan (``retimings`` counts them).
+    """
 
     torque: NDArray | None
     reason: str | None
@@ -248,6 +251,7 @@ class StepResult:
     planned_position: NDArray = field(default_factory=lambda: np.full(3, np.nan))
     reference_orientation: NDArray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
     done: bool = False
+    retimed: bool = False  # this cycle is the first on a new timing (a re-timing switched to)
 
 
 def _peak_ratio(plan: Plan, link_weights: Sequence[Gaussian], switch: float, v_max: NDArray,
@@ -526,18 +530,20 @@ class SkillController:
         return PlanUpdate(fused, orientations, rotvecs, new_plan, kept + (new_plan.links[-1].weights(fused),),
                           switch, update, timing)
 
-    def _adopt(self) -> None:
-        """At a cycle boundary: run on the latest published update from now on."""
+    def _adopt(self) -> bool:
+        """At a cycle boundary: run on the latest published update from now on; whether it is a re-timing."""
         update = self._mailbox
         if update is self._active:
-            return
+            return False
         if self._grasped:  # computed from a pose of before the grasp: the poses are frozen
             self._mailbox = self._active
-            return
+            return False
         if update.switch is not None and self.phase > update.switch:  # too late for its timing
             update = update.fallback
-        self.retimings += update.switch is not None
+        retimed = update.switch is not None
+        self.retimings += retimed
         self._active = update
+        return retimed
 
     # -- phase ---------------------------------------------------------------------------------
 
@@ -605,7 +611,7 @@ class SkillController:
         if reason is not None:
             return StepResult(None, reason, self.phase)
         q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
-        self._adopt()
+        retimed = self._adopt()
         active = self._active
         position, rotation, jacobian, bias = self.robot.kinematics(q, dq)
         velocity, omega = jacobian[:3] @ dq, jacobian[3:] @ dq
@@ -625,7 +631,7 @@ class SkillController:
                   + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, tracking.reference,
-                          tracking.prior_reference, target.mean, self.done)
+                          tracking.prior_reference, target.mean, self.done, retimed)
 
     def _orientation_target(self, active: PlanUpdate) -> OrientationGaussian:
         """Key orientation interpolated along the current segment (smooth in the phase)."""

@@ -394,7 +394,11 @@ def test_a_moved_drill_is_fused_and_retimed_on_the_worker_thread(ros, launch, lo
     assert started["retiming"] is True and started["background_fusion"] is True
     assert ros.spin_until(lambda: len(controller.commands) > 200, 20)
     controller.robot.drill = ([DRILL[0][0] + 0.06, DRILL[0][1] + 0.04, 0.0], DRILL[1])  # pushed 7 cm
-    assert ros.spin_until(lambda: len(controller.commands) > 1200, 60)
+    # the cycle that first runs on the new timing says so (the guard only against a hang: the run lasts 15.8 s
+    # of joint-state stamps, and every new pose asks again when a worker was too late for its switch)
+    retimed = controller.wait_for("retimed", timeout=120.0)
+    assert retimed["retimings"] == 1 and retimed["phase"] > 0.0, retimed
+    assert abs(retimed["duration"] - started["duration"]) > 1e-3, (retimed, started)  # the rest's new timing
     assert controller.call("stop").success
     stopped = controller.wait_for("stopped")
     assert stopped["retimings"] >= 1, stopped
@@ -412,6 +416,7 @@ def test_retiming_is_off_by_default_and_counts_none(ros, launch, long_model):
     assert ros.spin_until(lambda: len(controller.commands) > 600, 30)
     assert controller.call("stop").success
     assert controller.wait_for("stopped")["retimings"] == 0
+    assert not controller.of_kind("retimed")
 
 
 # -- parameters ------------------------------------------------------------------------------------

@@ -15,8 +15,8 @@ pub ``effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (
 pub ``~/reference`` geometry_msgs/PoseStamped: the skill's planned pose now, the mean of the
                   fused trajectory distribution and the interpolated key orientation (every
                   ``reference_divider``-th cycle).
-pub ``~/events``  std_msgs/String: JSON events (started, gripper, component, done, stopped, idle,
-                  stale_pose, refused) so that runs can be scored from a bag.
+pub ``~/events``  std_msgs/String: JSON events (started, gripper, component, retimed, done, stopped,
+                  idle, stale_pose, refused) so that runs can be scored from a bag.
 sub ``joint_states`` (reliable), ``<object>/pose`` for each name in ``frames`` (best effort: a
     camera), ``model_topic`` (``kp_learner/model``, latched; a new model is used from the next
     start).
@@ -84,8 +84,9 @@ opt-in phase slowing ``phase_slowing_distance``, ``phase_rate_time_constant``: k
 next ``~/start``; the divider at once); every other parameter is read-only.
 
 Re-timing and the fusion (docs/design.md): with ``retiming`` a new object pose that moves the
-remaining key positions re-times the rest of the motion (``started`` says whether it is on, the
-run's end event counts ``retimings``); with ``background_fusion`` the fusion and the re-timing run
+remaining key positions re-times the rest of the motion (``started`` says whether it is on, event
+``retimed`` comes on the first cycle that runs on a new timing, with its ``phase``, the plan's new
+``duration`` and the run's count ``retimings`` so far, and the run's end event counts them); with ``background_fusion`` the fusion and the re-timing run
 on a worker thread (the numba kernels compiled at start-up) instead of in the pose callback.
 """
 
@@ -426,6 +427,9 @@ class ControllerNode(Node):
             self.get_logger().error(f"control cycle failed: {error!r}")
             self._end_run("stopped", "error", f"the control cycle failed ({error!r})")
             return
+        if result.retimed:
+            self._event("retimed", phase=result.phase, duration=self.skill.plan.duration,
+                        retimings=self.skill.retimings)
         if result.torque is None:
             self._log.warn("refused", f"no command: {result.reason}")
             if result.reason != self._refusal:  # one event per run of refusals, not one per cycle
