@@ -21,6 +21,15 @@ with the time-varying gains of eq. 9,
 which equals ``(K Phi + D Phid + Phidd) mu_w|x - K y - D yd``. Where the demonstrations
 agree (``Sigma_w`` small) ``K~ -> K``: stiff. Where they vary ``K~ -> 0``: compliant.
 
+Per cycle (:meth:`TrajectoryTracker.command`, the 1 kHz path) nothing of size ``(N+2) d``
+squared is formed beyond ``Sigma_w H^T``: with ``H = [Phi; Phid]``, ``S = H Sigma_w H^T +
+Sigma_x`` and the block-diagonal ``Sigma_x = diag(Sigma_y, Sigma_yd)``, the posterior
+satisfies ``Sigma_w|x H^T = Sigma_w H^T S^-1 Sigma_x``, so that eq. 9 is
+
+    [K~  D~] = [K  D] - (K Phi + D Phid + Phidd) Sigma_w H^T S^-1,
+
+and ``H mu_w|x = H mu_w + H Sigma_w H^T S^-1 (x - H mu_w)``: one solve with ``S`` for both.
+
 Bounded gains (an extension, for safety): where the variance is large the ``Phidd`` term
 can give ``K~`` or ``D~`` negative eigenvalues, and then the loop is unstable (measured:
 two demonstrations that put the drill in different boxes make the arm throw it). The
@@ -39,6 +48,7 @@ from numpy.typing import NDArray
 
 from kp_promp.basis import OptimalBasis
 from kp_promp.distribution import Gaussian
+from kp_promp.linalg import solve_spd, symmetric_eigh
 from kp_promp.phase import scale_rows
 
 __all__ = ["TrackingCommand", "TrajectoryTracker"]
@@ -52,7 +62,6 @@ class TrackingCommand:
     reference: NDArray  # (d,) Phi mu_w|x, the position the posterior expects now
     reference_velocity: NDArray  # (d,) Phid mu_w|x
     prior_reference: NDArray  # (d,) Phi mu_w, the learned mean without the state
-    posterior: Gaussian  # w | x
 
 
 class TrajectoryTracker:
@@ -78,9 +87,11 @@ class TrajectoryTracker:
         self.noise = np.zeros((2 * basis.n_dof, 2 * basis.n_dof))
         d = basis.n_dof
         self.noise[:d, :d], self.noise[d:, d:] = tracking_covariance, velocity_tracking_covariance
-        self._inverse_noise = (np.linalg.inv(tracking_covariance), np.linalg.inv(velocity_tracking_covariance))
         k_eig, d_eig = np.linalg.eigvalsh(self.stiffness), np.linalg.eigvalsh(self.damping)
         self.gain_bounds = ((min_gain_ratio[0] * k_eig[0], k_eig[-1]), (min_gain_ratio[1] * d_eig[0], d_eig[-1]))
+        # constant per cycle: [K D] (d, 2d) and [K D I] (d, 3d)
+        self._design = np.hstack([self.stiffness, self.damping])
+        self._gain_rows = np.hstack([self.stiffness, self.damping, np.eye(d)])
 
     def basis_matrices(self, t: float, hold: bool = False, basis: OptimalBasis | None = None,
                        rate: tuple[float, float] | None = None) -> tuple[NDArray, NDArray, NDArray]:
@@ -90,13 +101,18 @@ class TrajectoryTracker:
         ``rate`` ``(r, dr/dt)``: the phase ``t`` advances at ``r`` (phase slowing,
         :func:`kp_promp.phase.scale_rows`); None: with the clock.
         """
+        phi, phi_d, phi_dd = self._expanded(t, hold, basis, rate)
+        return phi, phi_d, phi_dd
+
+    def _expanded(self, t: float, hold: bool, basis: OptimalBasis | None, rate: tuple[float, float] | None
+                  ) -> NDArray:
+        """``Phi``, ``Phid``, ``Phidd`` of :meth:`basis_matrices` as one array (3, d, (N+2) d)."""
         rows = (self.basis if basis is None else basis).rows_at(t)
         if rate is not None:
             rows = scale_rows(rows, *rate)
         if hold:
             rows[1:] = 0.0
-        phi, phi_d, phi_dd = self.basis.expand(rows)
-        return phi, phi_d, phi_dd
+        return self.basis.expand(rows)
 
     def command(self, weights: Gaussian, t: float, y: NDArray, yd: NDArray, hold: bool = False,
                 basis: OptimalBasis | None = None, rate: tuple[float, float] | None = None) -> TrackingCommand:
@@ -106,24 +122,27 @@ class TrajectoryTracker:
         knot or after the end). ``weights`` are those of ``basis`` (default: the tracker's);
         ``rate`` that of the phase (see :meth:`basis_matrices`).
         """
-        phi, phi_d, phi_dd = self.basis_matrices(t, hold, basis, rate)
-        posterior = self.condition(weights, phi, phi_d, y, yd)
-        k_bounded, d_bounded = self._bounded(*self._gains(phi, phi_d, phi_dd, posterior.covariance))
-        mu = weights.mean
-        prior = phi @ mu
-        acceleration = -k_bounded @ (y - prior) - d_bounded @ (yd - phi_d @ mu) + phi_dd @ mu
-        return TrackingCommand(acceleration, phi @ posterior.mean, phi_d @ posterior.mean, prior, posterior)
+        d = self.basis.n_dof
+        prior, reference, gains, innovation = self._eq9(weights, self._expanded(t, hold, basis, rate), y, yd)
+        acceleration = prior[2 * d:] - _bounded(gains, self.gain_bounds) @ innovation
+        return TrackingCommand(acceleration, reference[:d], reference[d:], prior[:d])
 
-    def _bounded(self, k_eff: NDArray, d_eff: NDArray) -> tuple[NDArray, NDArray]:
-        """The gains as the command uses them: symmetric, eigenvalues within ``gain_bounds``."""
-        return _bounded(k_eff, *self.gain_bounds[0]), _bounded(d_eff, *self.gain_bounds[1])
+    def _eq9(self, weights: Gaussian, expanded: NDArray, y: NDArray, yd: NDArray
+             ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Eq. 8-9 at the rows ``expanded`` (3, d, (N+2) d) in the per-cycle form of the module docstring.
 
-    def _gains(self, phi: NDArray, phi_d: NDArray, phi_dd: NDArray, posterior_covariance: NDArray
-               ) -> tuple[NDArray, NDArray]:
-        """``K~`` and ``D~`` of eq. 9 for the posterior covariance ``Sigma_w|x``."""
-        gain_map = (self.stiffness @ phi + self.damping @ phi_d + phi_dd) @ posterior_covariance
-        return (self.stiffness - gain_map @ phi.T @ self._inverse_noise[0],
-                self.damping - gain_map @ phi_d.T @ self._inverse_noise[1])
+        Returns the prior means ``(Phi, Phid, Phidd) mu_w`` (3d,), ``H mu_w|x`` (2d,),
+        ``[K~ D~]`` (d, 2d) and the innovation ``x - H mu_w`` (2d,).
+        """
+        d = self.basis.n_dof
+        full = expanded.reshape(3 * d, -1)
+        prior = full @ weights.mean
+        projected = full @ (weights.covariance @ full[:2 * d].T)  # (Phi, Phid, Phidd) Sigma_w H^T, (3d, 2d)
+        innovation = np.concatenate([y, yd]) - prior[:2 * d]
+        # S^-1 [x - H mu_w, ((K Phi + D Phid + Phidd) Sigma_w H^T)^T]: one solve, the right-hand sides as columns
+        solved = solve_spd(projected[:2 * d] + self.noise, np.vstack([innovation, self._gain_rows @ projected]).T)
+        reference = prior[:2 * d] + projected[:2 * d] @ solved[:, 0]
+        return prior, reference, self._design - solved[:, 1:].T, innovation
 
     def condition(self, weights: Gaussian, phi: NDArray, phi_d: NDArray, y: NDArray, yd: NDArray,
                   noise: NDArray | None = None) -> Gaussian:
@@ -145,14 +164,20 @@ class TrajectoryTracker:
 
         With ``bounded`` as the command uses them (symmetric, eigenvalues clipped).
         """
-        phi, phi_d, phi_dd = self.basis_matrices(t, hold)
-        zero = np.zeros(self.basis.n_dof)
-        posterior = self.condition(weights, phi, phi_d, zero, zero)
-        gains = self._gains(phi, phi_d, phi_dd, posterior.covariance)
-        return self._bounded(*gains) if bounded else gains
+        d = self.basis.n_dof
+        zero = np.zeros(d)
+        gains = self._eq9(weights, self._expanded(t, hold, None, None), zero, zero)[2]
+        if bounded:
+            gains = _bounded(gains, self.gain_bounds)
+        return gains[:, :d], gains[:, d:]
 
 
-def _bounded(gain: NDArray, low: float, high: float) -> NDArray:
-    """The symmetric part of a gain matrix with its eigenvalues clipped to ``[low, high]``."""
-    values, vectors = np.linalg.eigh(0.5 * (gain + gain.T))
-    return (vectors * np.minimum(np.maximum(values, low), high)) @ vectors.T
+def _bounded(gains: NDArray, bounds: tuple[tuple[float, float], tuple[float, float]]) -> NDArray:
+    """``[K D]`` (d, 2d) as the command uses them: each symmetric, its eigenvalues clipped to its ``(low, high)``."""
+    d = gains.shape[0]
+    out = np.empty_like(gains)
+    for i, (low, high) in enumerate(bounds):
+        block = gains[:, i * d:(i + 1) * d]
+        values, vectors = symmetric_eigh(0.5 * (block + block.T))
+        out[:, i * d:(i + 1) * d] = (vectors * np.minimum(np.maximum(values, low), high)) @ vectors.T
+    return out

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from kp_promp import quaternion as quat
+from kp_promp.linalg import solve_spd
 from kp_promp.transforms import Pose
 
 __all__ = ["OrientationGaussian", "angular_velocity_command", "fuse_orientations", "quaternion_mean"]
@@ -141,6 +142,6 @@ def angular_velocity_command(q: ArrayLike, target: OrientationGaussian, gain: ND
     as ``K_ori Sigma_theta (Sigma_theta + Sigma_theta_d)^-1 Delta theta`` (the same matrix).
     """
     delta = quat.relative_rotvec(q, target.mean)
-    omega = gain @ (error_covariance @ np.linalg.solve(error_covariance + target.covariance, delta))
+    omega = gain @ (error_covariance @ solve_spd(error_covariance + target.covariance, delta))
     norm = np.linalg.norm(omega)
     return omega if norm <= max_angular_velocity else omega * (max_angular_velocity / norm)

@@ -40,13 +40,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from kp_promp.linalg import solve_spd
+
 __all__ = ["PhaseRate", "mahalanobis", "scale_rows", "target_rate"]
 
 
 def mahalanobis(offset: NDArray, covariance: NDArray) -> float:
     """``sqrt(e^T C^-1 e)`` for the offset ``e`` (d,) and the covariance ``C`` (d, d)."""
     offset = np.asarray(offset, dtype=float)
-    return float(math.sqrt(max(float(offset @ np.linalg.solve(covariance, offset)), 0.0)))
+    return float(math.sqrt(max(float(offset @ solve_spd(covariance, offset)), 0.0)))
 
 
 def target_rate(distance: float, scale: float) -> float:

@@ -76,6 +76,7 @@ from kp_promp.basis import OptimalBasis
 from kp_promp.controller import TrajectoryTracker
 from kp_promp.distribution import Gaussian
 from kp_promp.frames import ComponentActivation, FramedMixture
+from kp_promp.linalg import solve_spd
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.phase import PhaseRate, mahalanobis, scale_rows
 from kp_promp.retiming import Plan, RestTiming, retimed_plan
@@ -312,14 +313,19 @@ class SkillController:
         self.tracker = TrajectoryTracker(model.basis, gains.stiffness * eye, gains.position_damping * eye,
                                          gains.tracking_std**2 * eye, gains.velocity_tracking_std**2 * eye)
         self.guard = TorqueGuard(self.limits, dt)
-        self._identity = np.eye(self.robot.nq)
+        # constants of _compose: the task weights per Jacobian row (6,), the posture task (weight, target, gains)
+        w_pos, w_ori, w_posture = 1.0 / gains.position_task_std**2, 1.0 / gains.orientation_task_std**2, \
+            1.0 / gains.posture_task_std**2
+        self._row_weights = np.repeat([w_pos, w_ori], 3)
+        self._posture_weight, self._posture_hessian = w_posture, w_posture * np.eye(self.robot.nq)
+        self._posture = (np.asarray(gains.posture, dtype=float), gains.posture_stiffness,
+                         2.0 * np.sqrt(gains.posture_stiffness))
+        self._no_payload = np.zeros(self.robot.nq)
         self.actions = {k: a for k in range(1, model.n_key_positions)
                         if (a := _action(model.gripper[k - 1], model.gripper[k])) is not None}
         self._rests = set(model.timing.rest_knots) | {model.n_key_positions - 1}
         self._orientation_gain = gains.orientation_gain * eye
         self._orientation_error = gains.orientation_error_std**2 * eye
-        self._task_weights = (1.0 / gains.position_task_std**2, 1.0 / gains.orientation_task_std**2,
-                              1.0 / gains.posture_task_std**2)
         self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
         self._start: tuple[NDArray, NDArray] | None = None
         # what the fusion is conditioned on besides the frames: (context, component), replaced whole
@@ -614,7 +620,8 @@ class SkillController:
         retimed = self._adopt()
         active = self._active
         position, rotation, jacobian, bias = self.robot.kinematics(q, dq)
-        velocity, omega = jacobian[:3] @ dq, jacobian[3:] @ dq
+        twist = jacobian @ dq
+        velocity, omega = twist[:3], twist[3:]
         rate = self._update_phase_rate(active, position, dt)
         events, hold = self._advance(dt, active.plan.key_times, dt if rate is None else rate[0] * dt)
         self._hold = hold
@@ -647,14 +654,19 @@ class SkillController:
 
     def _compose(self, q: NDArray, dq: NDArray, jacobian: NDArray, bias: NDArray, linear: NDArray,
                  angular: NDArray) -> NDArray:
-        """Product of the task Gaussians on ``ddq`` (weighted least squares), then bounded."""
-        w_pos, w_ori, w_posture = self._task_weights
-        j_v, j_w = jacobian[:3], jacobian[3:]
-        posture = self.gains.posture_stiffness * (np.asarray(self.gains.posture) - q) \
-            - 2.0 * np.sqrt(self.gains.posture_stiffness) * dq
-        hessian = w_pos * j_v.T @ j_v + w_ori * j_w.T @ j_w + w_posture * self._identity
-        gradient = w_pos * j_v.T @ (linear - bias[:3]) + w_ori * j_w.T @ (angular - bias[3:]) + w_posture * posture
-        ddq = np.linalg.solve(hessian, gradient)
+        """Product of the task Gaussians on ``ddq`` (weighted least squares), then bounded.
+
+        ``min sum_i w_i |J_i ddq + Jdot_i dq - a_i|^2 + w_p |ddq - a_p|^2`` over the position and
+        orientation rows ``i`` of the Jacobian (6, 7) and the posture task ``a_p``: the normal
+        equations ``(J^T W J + w_p I) ddq = J^T W (a - Jdot dq) + w_p a_p``, ``W`` the diagonal
+        of the rows' weights (the tasks' inverse variances).
+        """
+        target, stiffness, damping = self._posture
+        weighted = jacobian.T * self._row_weights  # J^T W, (7, 6)
+        hessian = weighted @ jacobian + self._posture_hessian
+        gradient = weighted @ (np.concatenate([linear, angular]) - bias) \
+            + self._posture_weight * (stiffness * (target - q) - damping * dq)
+        ddq = solve_spd(hessian, gradient)
         lower, upper = joint_acceleration_bounds(q, dq, self.dt, self.limits)
         return np.minimum(np.maximum(ddq, lower), upper)
 
@@ -669,5 +681,5 @@ class SkillController:
         """
         empty = gripper_width is not None and math.isfinite(gripper_width) and gripper_width < EMPTY_GRIPPER_WIDTH
         if empty or not self._holding_payload or self.gains.payload_mass <= 0.0:
-            return np.zeros(jacobian.shape[1])
+            return self._no_payload
         return self.gains.payload_mass * GRAVITY * jacobian[2]
