@@ -423,3 +423,62 @@ def test_without_a_feasible_timing_it_breaks_the_limits_least_and_less_than_the_
     assert result.peak_ratio < 1.01, "within 1 % where the fixed timing breaks them by a factor of 3"
     ratios = rest_constraint_ratios(start, keys[:2], result.durations[:2], V_MAX, A_MAX)
     np.testing.assert_allclose(np.abs(ratios).max(), result.peak_ratio, rtol=1e-12)
+
+
+def test_phase_slowing_and_retiming_compose_in_phase_time(model, robot):
+    """Issue 16: a shove slows the phase (kp_promp.phase) while the drill is pushed (a re-timing, in phase time).
+
+    Closed loop on Pinocchio's Panda: the re-timing switches while the phase runs slower than the clock,
+    and the reference in time, the re-timed plan through the chain rule, stays continuous in position and
+    velocity and within the limits (v <= v_max as r <= 1; a <= a_max r^2 + v_max |dr/dt|), its plan
+    meets the limits exactly in phase time, passes through the fused key positions, and the arm reaches
+    the grasp there.
+    """
+    from synthetic import GRASP_IN_DRILL
+
+    from kp_promp.skill import ControllerGains
+    gains = ControllerGains(phase_slowing_distance=1.0, phase_rate_time_constant=0.1)
+    controller = SkillController(model, gains, robot=robot, retiming=True)
+    pushed = drill_pose(0.56, -0.36, 0.3)
+    shove_at, shove_for, force, push_at = 0.5, 0.4, np.array([0.0, 40.0, -20.0]), 0.75
+    q, dq, dt = READY_CONFIGURATION.copy(), np.zeros(7), 0.001
+    controller.start(q, dq, {"drill": START_DRILL})
+    states, rates, switched_at, grasp = [], [], [], None
+    for i in range(12000):
+        if i == round(push_at / dt):
+            assert controller.set_frames({"drill": pushed})
+        result = controller.step(q, dq, dt)
+        assert result.torque is not None, result.reason
+        states.append(controller.reference_state())
+        rates.append(controller.phase_rate)
+        if result.retimed:
+            switched_at.append(i)
+        if any(e.action == "close" for e in result.events):
+            grasp = result.position
+            break
+        jacobian = robot.kinematics(q, dq)[2]
+        shoved = shove_at <= i * dt < shove_at + shove_for
+        ddq = robot.forward_dynamics(q, dq, result.torque + (jacobian[:3].T @ force if shoved else 0.0))
+        dq = dq + ddq * dt
+        q = q + dq * dt
+    states, rates = np.array(states), np.array(rates)
+    assert grasp is not None, "the grasp was reached"
+    assert switched_at == [round(push_at / dt)] and controller.retimings == 1
+    assert rates[switched_at[0], 0] < 0.5, "the re-timing switched while the phase was slowed"
+    # the reference in time: continuous (per cycle it moves by at most its derivative's bound times dt)
+    v_bound, a_bound = V_MAX, A_MAX + V_MAX / gains.phase_rate_time_constant
+    assert np.abs(np.diff(states[:, 0], axis=0)).max() <= v_bound * dt * 1.01
+    assert np.abs(np.diff(states[:, 1], axis=0)).max() <= a_bound * dt * 1.01
+    # within the limits: the velocity below v_max, the acceleration below a_max r^2 + v_max |dr/dt|
+    assert np.abs(states[:, 1]).max() <= V_MAX * (1 + 1e-9)
+    assert np.all(np.abs(states[:, 2]) <= (A_MAX * rates[:, :1]**2 + V_MAX * np.abs(rates[:, 1:])) * (1 + 1e-9))
+    # the plan in phase time: exact extrema within the limits, through the fused key positions
+    plan, weights = controller.plan, controller._active.link_weights[-1]
+    link = plan.links[-1]
+    max_v, max_a = link.basis.extrema(weights.mean)
+    assert np.max(max_v) <= V_MAX * (1 + 1e-9) and np.max(max_a) <= A_MAX * (1 + 1e-9)
+    keys = controller.weights.mean[:15].reshape(5, 3)
+    reached = link.basis.trajectory(weights.mean, plan.key_times[link.first_key:] - link.start)
+    np.testing.assert_allclose(reached, keys[link.first_key:], atol=1e-12)
+    np.testing.assert_allclose(keys[2], pushed.apply(GRASP_IN_DRILL), atol=2e-3)
+    assert np.linalg.norm(grasp - keys[2]) < 0.003
