@@ -12,8 +12,10 @@ run on the re-timed plan).
 With ``--against REV`` the same loops also run on kp_promp as it is at the git revision
 ``REV`` (``git archive`` into a temporary directory, first on the path of a subprocess),
 alternating with the working tree ``--rounds`` times so that both see the same load; each
-prints its per-cycle mean, p50 and p99 (the lowest of its rounds: the machine's load only adds)
-and the ratio. Without ``--against`` only the working tree runs.
+prints its per-cycle mean, p50 and p99 and the ratio of the means. The times are the thread's
+CPU time (``time.thread_time``), which other processes on a loaded machine add little to
+(unlike the wall clock, where being descheduled counts), and of each the lowest of the rounds.
+Without ``--against`` only the working tree runs.
 
 Run: ``.venv/bin/python benchmarks/bench_step.py [--against main] [--cycles 3000] [--rounds 3]``
 """
@@ -39,7 +41,7 @@ PUSH_CYCLE = 1000
 
 
 def measure(cycles: int) -> dict[str, list[float]]:
-    """Step times (s) of ``cycles`` cycles in each setting, with the kp_promp found on the path."""
+    """CPU times (s, this thread's) of ``cycles`` steps in each setting, with the kp_promp found on the path."""
     sys.path.insert(0, str(ROOT / "test"))
     from synthetic import demo_set, drill_pose
 
@@ -60,9 +62,9 @@ def measure(cycles: int) -> dict[str, list[float]]:
         for i in range(cycles):
             if name.startswith("re-timing") and i == PUSH_CYCLE:
                 controller.set_frames({"drill": drill_pose(0.54, -0.28, 0.3)})
-            start = time.perf_counter()
+            start = time.thread_time()
             result = controller.step(q, dq, dt)
-            spent.append(time.perf_counter() - start)
+            spent.append(time.thread_time() - start)
             ddq = robot.forward_dynamics(q, dq, result.torque)
             dq = dq + ddq * dt
             q = q + dq * dt
