@@ -86,8 +86,9 @@ next ``~/start``; the divider at once); every other parameter is read-only.
 Re-timing and the fusion (docs/design.md): with ``retiming`` a new object pose that moves the
 remaining key positions re-times the rest of the motion (``started`` says whether it is on, event
 ``retimed`` comes on the first cycle that runs on a new timing, with its ``phase``, the plan's new
-``duration`` and the run's count ``retimings`` so far, and the run's end event counts them); with ``background_fusion`` the fusion and the re-timing run
-on a worker thread (the numba kernels compiled at start-up) instead of in the pose callback.
+``duration`` and the run's count ``retimings`` so far, and the run's end event counts them); with
+``background_fusion`` the fusion and the re-timing run on a worker thread (the numba kernels
+compiled at start-up) instead of in the pose callback.
 """
 
 from __future__ import annotations
