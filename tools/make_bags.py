@@ -49,6 +49,10 @@ def teaching_filter(source: Path):
     # (drill poses are all kept: 30 Hz)
     stamps = {log: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
               for _, m, log in read_messages(source, ["/joint_states"])}
+    missing = sorted(used - set(stamps.values()) - {None})
+    if missing:  # the replay test could not find them: a bag recorded on a loaded machine lost messages
+        raise RuntimeError(f"{source}: the recorder lost {len(missing)} joint states the teaching used "
+                           f"(stamps {missing[:5]}...): record again on a less loaded machine")
     return lambda raw: (raw.topic != "/joint_states" or stamps[raw.log_time] in used
                         or raw.log_time % TEACHING_PERIOD_NS < 1e6)
 
