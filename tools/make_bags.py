@@ -12,6 +12,10 @@ session keeps its joint states at 50 Hz plus each one a recorder call used (name
 stamp in the event), and neither bag keeps ``/clock`` or the hand's wrenches; the
 control run keeps its first 8 s, the part the replay test runs, at the full 1 kHz.
 
+A recorder on a heavily loaded machine can lose messages (seen at a load average of 6-17 on 2
+cores: joint states the teaching used, gaps of 20 ms in the control run): such a session is
+refused (RuntimeError) rather than committed, as the replay test could not replay it.
+
     .venv/bin/python tools/make_bags.py
 """
 
@@ -22,6 +26,8 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DROPPED = ("/clock", "/sim/hand_wrench")
@@ -64,11 +70,16 @@ def control_filter(source: Path):
     from kp_promp.ros.bag import read_messages
     from kp_promp.ros.demo import run_events
     start = run_events([json.loads(m.data) for _, m, _ in read_messages(source, ["/kp_controller/events"])])[0]["stamp"]
-    end = None
+    end, stamps = None, []
     for _, message, log in read_messages(source, ["/joint_states"]):
-        if message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec > start + CONTROL_SECONDS:
+        stamps.append(message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec)
+        if stamps[-1] > start + CONTROL_SECONDS:
             end = log
             break
+    gaps = np.diff([s for s in stamps if s >= start])
+    if gaps.size and gaps.max() > 1.5 * np.median(gaps):  # the sim steps at a fixed period: a gap is a loss
+        raise RuntimeError(f"{source}: the recorder lost joint states of the control run (a gap of "
+                           f"{gaps.max() * 1e3:.1f} ms): record again on a less loaded machine")
     return lambda raw: end is None or raw.log_time < end
 
 
