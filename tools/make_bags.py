@@ -89,6 +89,9 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as work:
         out = Path(work) / "demo"
         run_demo(out, teach_scenarios=("demo1", "demo3"), runs=("handover",), render=False, components=1)
+        # checked before anything in bags/ is replaced: a refused session leaves the committed bags as they are
+        filters = {name: make_filter(out / "bags" / f"{name}.mcap")
+                   for name, make_filter in (("teaching", teaching_filter), ("handover", control_filter))}
         if (bags / "teaching").exists():
             shutil.rmtree(bags / "teaching")
         (bags / "teaching").mkdir(parents=True)
@@ -97,10 +100,10 @@ def main() -> int:
         model = json.loads((out / "model.json").read_text())
         model["demonstrations"] = [f"teaching/{Path(p).name}" for p in model["demonstrations"]]
         (bags / "model.json").write_text(json.dumps(model) + "\n")
-        for name, make_filter in (("teaching", teaching_filter), ("handover", control_filter)):
+        for name, keep in filters.items():
             source, target = out / "bags" / f"{name}.mcap", bags / f"{name}.mcap"
             target.unlink(missing_ok=True)
-            trim(source, target, make_filter(source))
+            trim(source, target, keep)
     for path in sorted(bags.rglob("*")):
         if path.is_file():
             print(f"{path.relative_to(ROOT)}: {path.stat().st_size / 1e6:.2f} MB")
