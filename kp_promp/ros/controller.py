@@ -35,8 +35,9 @@ state came for ``joint_state_timeout`` (steady clock), or when no command could 
 refused state, a non-finite result) for that long, reported once per reason as a ``refused``
 event. An object pose whose stamp is more than ``object_pose_timeout`` behind the latest joint
 state's is kept and reported once (stamps, not the wall clock: a lockstep sim's time stands
-still while it waits); poses are ignored while the gripper holds the object. The low-pass filter
-of the poses (``pose_filter_time_constant``) smooths them during a run only: while idle each pose
+still while it waits); poses are ignored from the run's first grasp to its next start (while the
+gripper holds the object and after the release: :meth:`kp_promp.skill.SkillController.set_frames`).
+The low-pass filter of the poses (``pose_filter_time_constant``) smooths them during a run only: while idle each pose
 is taken as it comes, so a run starts from where the object is now, also after a sim's reset put
 it elsewhere (the sim's clock runs on across a reset, so time going back cannot tell).
 
