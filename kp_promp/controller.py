@@ -21,10 +21,10 @@ with the time-varying gains of eq. 9,
 which equals ``(K Phi + D Phid + Phidd) mu_w|x - K y - D yd``. Where the demonstrations
 agree (``Sigma_w`` small) ``K~ -> K``: stiff. Where they vary ``K~ -> 0``: compliant.
 
-Per cycle (:meth:`TrajectoryTracker.command`, the 1 kHz path) nothing of size ``(N+2) d``
-squared is formed beyond ``Sigma_w H^T``: with ``H = [Phi; Phid]``, ``S = H Sigma_w H^T +
-Sigma_x`` and the block-diagonal ``Sigma_x = diag(Sigma_y, Sigma_yd)``, the posterior
-satisfies ``Sigma_w|x H^T = Sigma_w H^T S^-1 Sigma_x``, so that eq. 9 is
+Per cycle (:meth:`TrajectoryTracker.command`, the 1 kHz path) the posterior covariance
+(``(N+2) d`` squared) is not formed: with ``H = [Phi; Phid]``, ``S = H Sigma_w H^T + Sigma_x``
+and the block-diagonal ``Sigma_x = diag(Sigma_y, Sigma_yd)``, the posterior satisfies
+``Sigma_w|x H^T = Sigma_w H^T S^-1 Sigma_x``, so that eq. 9 is
 
     [K~  D~] = [K  D] - (K Phi + D Phid + Phidd) Sigma_w H^T S^-1,
 
