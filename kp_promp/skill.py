@@ -24,6 +24,13 @@ The skill starts from where the robot is: at ``start`` the weight distribution i
 conditioned on the measured start position and velocity (the first key position and
 the start velocity of ``w``), and that observation is kept when the frames move.
 
+Frozen object poses after a grasp: from the first close action of a run on, until the next
+``start``, new object poses (and contexts) are not fused. While held, the object moves with
+the hand; after the release it lies where it was put, and since the component was chosen
+from the start state (section III-B), fusing its new pose would move the key positions
+of its frame still ahead (a 5 cm step of the handover's reference right after the
+release). The fusion in force at the grasp is kept.
+
 Task context and component (section III-B, eq. 5): ``start`` takes the context ``s`` and
 :meth:`SkillController.set_context` a new one mid-motion; a new context is fused exactly as
 a new object pose (the same :meth:`SkillController.replan`, in the call or on the worker),
@@ -69,6 +76,7 @@ from kp_promp.basis import OptimalBasis
 from kp_promp.controller import TrajectoryTracker
 from kp_promp.distribution import Gaussian
 from kp_promp.frames import ComponentActivation, FramedMixture
+from kp_promp.linalg import solve_spd
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.phase import PhaseRate, mahalanobis, scale_rows
 from kp_promp.retiming import Plan, RestTiming, retimed_plan
@@ -230,7 +238,10 @@ class GripperEvent:
 
 @dataclass(frozen=True)
 class StepResult:
-    """What one control cycle decided (``torque`` is None when nothing may be sent)."""
+    """What one control cycle decided (``torque`` is None when nothing may be sent).
+
+    ``retimed`` is True on the cycle that first runs on a re-timed plan (``retimings`` counts them).
+    """
 
     torque: NDArray | None
     reason: str | None
@@ -241,6 +252,7 @@ class StepResult:
     planned_position: NDArray = field(default_factory=lambda: np.full(3, np.nan))
     reference_orientation: NDArray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
     done: bool = False
+    retimed: bool = False  # this cycle is the first on a new timing (a re-timing switched to)
 
 
 def _peak_ratio(plan: Plan, link_weights: Sequence[Gaussian], switch: float, v_max: NDArray,
@@ -301,14 +313,19 @@ class SkillController:
         self.tracker = TrajectoryTracker(model.basis, gains.stiffness * eye, gains.position_damping * eye,
                                          gains.tracking_std**2 * eye, gains.velocity_tracking_std**2 * eye)
         self.guard = TorqueGuard(self.limits, dt)
-        self._identity = np.eye(self.robot.nq)
+        # constants of _compose: the task weights per Jacobian row (6,), the posture task (weight, target, gains)
+        w_pos, w_ori, w_posture = 1.0 / gains.position_task_std**2, 1.0 / gains.orientation_task_std**2, \
+            1.0 / gains.posture_task_std**2
+        self._row_weights = np.repeat([w_pos, w_ori], 3)
+        self._posture_weight, self._posture_hessian = w_posture, w_posture * np.eye(self.robot.nq)
+        self._posture = (np.asarray(gains.posture, dtype=float), gains.posture_stiffness,
+                         2.0 * np.sqrt(gains.posture_stiffness))
+        self._no_payload = np.zeros(self.robot.nq)
         self.actions = {k: a for k in range(1, model.n_key_positions)
                         if (a := _action(model.gripper[k - 1], model.gripper[k])) is not None}
         self._rests = set(model.timing.rest_knots) | {model.n_key_positions - 1}
         self._orientation_gain = gains.orientation_gain * eye
         self._orientation_error = gains.orientation_error_std**2 * eye
-        self._task_weights = (1.0 / gains.position_task_std**2, 1.0 / gains.orientation_task_std**2,
-                              1.0 / gains.posture_task_std**2)
         self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
         self._start: tuple[NDArray, NDArray] | None = None
         # what the fusion is conditioned on besides the frames: (context, component), replaced whole
@@ -322,7 +339,7 @@ class SkillController:
         """The state of a run before it starts: phase 0, no gripper action done, no fusion yet."""
         self.phase, self._dwell, self._next_action, self._hold = 0.0, 0.0, 0, False
         self._holding_payload, self._closing = self.model.gripper[0] == "closed", False
-        self._grasped = False  # a grasp (close action) of this run holds the object: its pose is not followed
+        self._grasped = False  # a grasp (close action) in this run: the object poses are frozen until the next start
         self.guard.reset()
         self._active: PlanUpdate | None = None
         self._mailbox: PlanUpdate | None = None
@@ -404,11 +421,14 @@ class SkillController:
     def set_frames(self, frame_poses: Mapping[str, Pose]) -> bool:
         """Fuse the frames for new object poses (eq. 6), re-anchor the start, re-time if due.
 
-        Ignored (returns False) while the gripper holds the object it grasped in this run
-        (from a close action to the next open): it then moves with the hand, and following
-        it would drag the skill along. A skill whose gripper is closed from the start (a
-        push with closed fingers) grasped nothing and follows. With a background worker
-        this only checks that every frame has a pose and submits them.
+        Ignored (returns False) from the first grasp (close action) of the run on, until the
+        next ``start``: the object poses stay frozen. While the gripper holds the object it
+        moves with the hand, and following it would drag the skill along; after the release
+        the object lies where it was put (the drill in its box), and fusing that pose again
+        would move the key positions of the object's frame that are still ahead (a step in
+        the reference right after the release). A skill whose gripper is closed from the
+        start (a push with closed fingers) grasped nothing and follows. With a background
+        worker this only checks that every frame has a pose and submits them.
         """
         if self._active is not None and self._grasped:
             return False
@@ -432,8 +452,8 @@ class SkillController:
         taken in the same fusion), as :meth:`set_frames` does for a pose:
         with a background worker it is submitted, else computed here, and the next cycle
         runs on it. Refused (ValueError) before ``start`` and for a context that is not
-        ``context_dim`` finite values. While the gripper holds a grasped object the context
-        is kept for later fusions but nothing is fused (returns False), as for the frames.
+        ``context_dim`` finite values. After a grasp in this run the context is kept but
+        nothing is fused (returns False), as for the frames.
 
         Parameters
         ----------
@@ -516,18 +536,20 @@ class SkillController:
         return PlanUpdate(fused, orientations, rotvecs, new_plan, kept + (new_plan.links[-1].weights(fused),),
                           switch, update, timing)
 
-    def _adopt(self) -> None:
-        """At a cycle boundary: run on the latest published update from now on."""
+    def _adopt(self) -> bool:
+        """At a cycle boundary: run on the latest published update from now on; whether it is a re-timing."""
         update = self._mailbox
         if update is self._active:
-            return
-        if self._grasped:  # computed from a pose of before the grasp
+            return False
+        if self._grasped:  # computed from a pose of before the grasp: the poses are frozen
             self._mailbox = self._active
-            return
+            return False
         if update.switch is not None and self.phase > update.switch:  # too late for its timing
             update = update.fallback
-        self.retimings += update.switch is not None
+        retimed = update.switch is not None
+        self.retimings += retimed
         self._active = update
+        return retimed
 
     # -- phase ---------------------------------------------------------------------------------
 
@@ -553,7 +575,7 @@ class SkillController:
             # the load is let go at once when opening, carried only once the gripper closed
             self._closing = event.action == "close" and self._dwell > 0.0
             self._holding_payload = event.action == "close" and not self._closing
-            self._grasped = event.action == "close"
+            self._grasped = self._grasped or event.action == "close"  # frozen until the next start
         return tuple(events), self._dwell > 0.0 or self.phase >= knots[-1]
 
     def _update_phase_rate(self, active: PlanUpdate, position: NDArray, dt: float) -> tuple[float, float] | None:
@@ -595,10 +617,11 @@ class SkillController:
         if reason is not None:
             return StepResult(None, reason, self.phase)
         q, dq = np.asarray(q, dtype=float), np.asarray(dq, dtype=float)
-        self._adopt()
+        retimed = self._adopt()
         active = self._active
         position, rotation, jacobian, bias = self.robot.kinematics(q, dq)
-        velocity, omega = jacobian[:3] @ dq, jacobian[3:] @ dq
+        twist = jacobian @ dq
+        velocity, omega = twist[:3], twist[3:]
         rate = self._update_phase_rate(active, position, dt)
         events, hold = self._advance(dt, active.plan.key_times, dt if rate is None else rate[0] * dt)
         self._hold = hold
@@ -615,7 +638,7 @@ class SkillController:
                   + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, tracking.reference,
-                          tracking.prior_reference, target.mean, self.done)
+                          tracking.prior_reference, target.mean, self.done, retimed)
 
     def _orientation_target(self, active: PlanUpdate) -> OrientationGaussian:
         """Key orientation interpolated along the current segment (smooth in the phase)."""
@@ -631,14 +654,19 @@ class SkillController:
 
     def _compose(self, q: NDArray, dq: NDArray, jacobian: NDArray, bias: NDArray, linear: NDArray,
                  angular: NDArray) -> NDArray:
-        """Product of the task Gaussians on ``ddq`` (weighted least squares), then bounded."""
-        w_pos, w_ori, w_posture = self._task_weights
-        j_v, j_w = jacobian[:3], jacobian[3:]
-        posture = self.gains.posture_stiffness * (np.asarray(self.gains.posture) - q) \
-            - 2.0 * np.sqrt(self.gains.posture_stiffness) * dq
-        hessian = w_pos * j_v.T @ j_v + w_ori * j_w.T @ j_w + w_posture * self._identity
-        gradient = w_pos * j_v.T @ (linear - bias[:3]) + w_ori * j_w.T @ (angular - bias[3:]) + w_posture * posture
-        ddq = np.linalg.solve(hessian, gradient)
+        """Product of the task Gaussians on ``ddq`` (weighted least squares), then bounded.
+
+        ``min sum_i w_i |J_i ddq + Jdot_i dq - a_i|^2 + w_p |ddq - a_p|^2`` over the position and
+        orientation rows ``i`` of the Jacobian (6, 7) and the posture task ``a_p``: the normal
+        equations ``(J^T W J + w_p I) ddq = J^T W (a - Jdot dq) + w_p a_p``, ``W`` the diagonal
+        of the rows' weights (the tasks' inverse variances).
+        """
+        target, stiffness, damping = self._posture
+        weighted = jacobian.T * self._row_weights  # J^T W, (7, 6)
+        hessian = weighted @ jacobian + self._posture_hessian
+        gradient = weighted @ (np.concatenate([linear, angular]) - bias) \
+            + self._posture_weight * (stiffness * (target - q) - damping * dq)
+        ddq = solve_spd(hessian, gradient)
         lower, upper = joint_acceleration_bounds(q, dq, self.dt, self.limits)
         return np.minimum(np.maximum(ddq, lower), upper)
 
@@ -653,5 +681,5 @@ class SkillController:
         """
         empty = gripper_width is not None and math.isfinite(gripper_width) and gripper_width < EMPTY_GRIPPER_WIDTH
         if empty or not self._holding_payload or self.gains.payload_mass <= 0.0:
-            return np.zeros(jacobian.shape[1])
+            return self._no_payload
         return self.gains.payload_mass * GRAVITY * jacobian[2]

@@ -15,8 +15,8 @@ pub ``effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (
 pub ``~/reference`` geometry_msgs/PoseStamped: the skill's planned pose now, the mean of the
                   fused trajectory distribution and the interpolated key orientation (every
                   ``reference_divider``-th cycle).
-pub ``~/events``  std_msgs/String: JSON events (started, gripper, component, done, stopped, idle,
-                  stale_pose, refused) so that runs can be scored from a bag.
+pub ``~/events``  std_msgs/String: JSON events (started, gripper, component, retimed, done, stopped,
+                  idle, stale_pose, refused) so that runs can be scored from a bag.
 sub ``joint_states`` (reliable), ``<object>/pose`` for each name in ``frames`` (best effort: a
     camera), ``model_topic`` (``kp_learner/model``, latched; a new model is used from the next
     start).
@@ -35,8 +35,9 @@ state came for ``joint_state_timeout`` (steady clock), or when no command could 
 refused state, a non-finite result) for that long, reported once per reason as a ``refused``
 event. An object pose whose stamp is more than ``object_pose_timeout`` behind the latest joint
 state's is kept and reported once (stamps, not the wall clock: a lockstep sim's time stands
-still while it waits); poses are ignored while the gripper holds the object. The low-pass filter
-of the poses (``pose_filter_time_constant``) smooths them during a run only: while idle each pose
+still while it waits); poses are ignored from the run's first grasp to its next start (while the
+gripper holds the object and after the release: :meth:`kp_promp.skill.SkillController.set_frames`).
+The low-pass filter of the poses (``pose_filter_time_constant``) smooths them during a run only: while idle each pose
 is taken as it comes, so a run starts from where the object is now, also after a sim's reset put
 it elsewhere (the sim's clock runs on across a reset, so time going back cannot tell).
 
@@ -84,9 +85,11 @@ opt-in phase slowing ``phase_slowing_distance``, ``phase_rate_time_constant``: k
 next ``~/start``; the divider at once); every other parameter is read-only.
 
 Re-timing and the fusion (docs/design.md): with ``retiming`` a new object pose that moves the
-remaining key positions re-times the rest of the motion (``started`` says whether it is on, the
-run's end event counts ``retimings``); with ``background_fusion`` the fusion and the re-timing run
-on a worker thread (the numba kernels compiled at start-up) instead of in the pose callback.
+remaining key positions re-times the rest of the motion (``started`` says whether it is on, event
+``retimed`` comes on the first cycle that runs on a new timing, with its ``phase``, the plan's new
+``duration`` and the run's count ``retimings`` so far, and the run's end event counts them); with
+``background_fusion`` the fusion and the re-timing run on a worker thread (the numba kernels
+compiled at start-up) instead of in the pose callback.
 """
 
 from __future__ import annotations
@@ -426,6 +429,9 @@ class ControllerNode(Node):
             self.get_logger().error(f"control cycle failed: {error!r}")
             self._end_run("stopped", "error", f"the control cycle failed ({error!r})")
             return
+        if result.retimed:
+            self._event("retimed", phase=result.phase, duration=self.skill.plan.duration,
+                        retimings=self.skill.retimings)
         if result.torque is None:
             self._log.warn("refused", f"no command: {result.reason}")
             if result.reason != self._refusal:  # one event per run of refusals, not one per cycle
