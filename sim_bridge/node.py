@@ -650,21 +650,24 @@ class _CommandTiming:
 
     def __init__(self):
         self._state_wall: float | None = None
-        self._answered = True
+        self._latency: float | None = None  # of the current state, once a command answered it
         self._periods = self._missed = 0
         self._latencies: list[float] = []
         self._since = time.time()
 
     def state_published(self, wall: float) -> None:
+        """A new state closes the previous one's period: answered (its latency counts) or missed."""
         if self._state_wall is not None:
             self._periods += 1
-            self._missed += not self._answered
-        self._state_wall, self._answered = wall, False
+            if self._latency is None:
+                self._missed += 1
+            else:
+                self._latencies.append(self._latency)
+        self._state_wall, self._latency = wall, None
 
     def command_arrived(self, wall: float) -> None:
-        if self._state_wall is not None and not self._answered:
-            self._latencies.append(wall - self._state_wall)
-            self._answered = True
+        if self._state_wall is not None and self._latency is None:
+            self._latency = wall - self._state_wall
 
     def take_window(self) -> dict[str, Any]:
         """The window since the last call, and start a new one.

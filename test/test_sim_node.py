@@ -170,7 +170,11 @@ def test_command_timing_counts_each_state_once():
     window = timing.take_window()
     assert (window["periods"], window["missed"]) == (3, 1)  # the state of 1.003 is still open
     np.testing.assert_allclose(window["latency_us"], [400.0, 100.0], atol=0.1)
-    assert timing.take_window()["periods"] == 0
+    timing.command_arrived(1.0035)  # the open state, answered in the next window: counted there
+    timing.state_published(1.004)
+    window = timing.take_window()
+    assert (window["periods"], window["missed"]) == (1, 0)
+    np.testing.assert_allclose(window["latency_us"], [500.0], atol=0.1)
 
 
 def test_realtime_sim_publishes_how_the_controller_kept_up(ros, launch):
