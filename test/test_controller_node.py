@@ -118,9 +118,11 @@ class Controller:
         node.create_subscription(PoseStamped, f"{namespace}/kp_controller/reference", self.references.append, RELIABLE)
         self.model_pub = node.create_publisher(String, f"{namespace}/kp_learner/model", LATCHED)
         self.robot = Robot(ros, joint_topic or f"{namespace}/joint_states", f"{namespace}/drill/pose")
+        # a hang guard, not a budget: with background_fusion the node compiles its numba kernels before it
+        # subscribes (a fresh clone has no cache: tens of CPU-seconds, minutes on a loaded machine)
         assert ros.spin_until(lambda: self.robot.joint_pub.get_subscription_count() > 0
                               and self.robot.pose_pub.get_subscription_count() > 0
-                              and events.get_publisher_count() > 0, 30), self.process.output()
+                              and events.get_publisher_count() > 0, 300), self.process.output()
 
     def output(self) -> str:
         return self.process.output()

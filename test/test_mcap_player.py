@@ -71,7 +71,7 @@ class Inbox:
     def __init__(self, ros, msg_type, topic, qos=KEEP_ALL):
         self.items: list = []
         self.arrivals: list[float] = []
-        ros.node.create_subscription(msg_type, topic, self._take, qos)
+        self.subscription = ros.node.create_subscription(msg_type, topic, self._take, qos)
 
     def _take(self, message):
         self.items.append(message)
@@ -242,9 +242,12 @@ def test_a_huge_gap_in_log_time_is_skipped_not_played(ros, launch, tmp_path, rat
     with BagWriter(path) as bag:
         for i, log_time in enumerate(times):
             bag.write("/chatter", String(data=str(i)), log_time)
-    chatter = Inbox(ros, String, "/chatter")
     clock = Inbox(ros, Clock, "/clock", QoSProfile(depth=1000))
     player = launch("mcap_player", str(path), "--rate", rate, "--wait-for-subscribers")
+    # the player waits for /chatter's subscriber: subscribe once its /clock has matched ours, so that no
+    # tick goes out before (a volatile /clock published before the match is lost)
+    assert ros.spin_until(lambda: clock.subscription.get_publisher_count() > 0, 60.0), player.output()
+    chatter = Inbox(ros, String, "/chatter")
     assert ros.spin_until(lambda: len(chatter.items) == 4, 60.0), f"{len(chatter.items)} of 4 received"
     assert _finish(ros, player, timeout=60.0) == 0
     assert [m.data for m in chatter.items] == ["0", "1", "2", "3"]
