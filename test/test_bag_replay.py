@@ -23,7 +23,7 @@ from kp_promp.demonstration import Demonstration, load_demonstrations
 from kp_promp.model import KPModel, Regularization, learn
 from kp_promp.ros.bag import read_messages
 from kp_promp.robot import PandaModel
-from kp_promp.ros.common import LATCHED, RELIABLE, arm_state, frame_pose_from_msg, stamp_seconds
+from kp_promp.ros.common import EVENT_LOG, LATCHED, RELIABLE, arm_state, frame_pose_from_msg, stamp_seconds
 from kp_promp.ros.demo import run_events
 from kp_promp.skill import ControllerGains, SkillController
 from kp_promp.transforms import Pose, PoseFilter
@@ -107,41 +107,77 @@ def test_the_model_comparison_catches_a_micrometre():
         assert_documents_close(relearned_document(demonstrations), committed_document(), MODEL_RTOL)
 
 
+def _teaching_segments() -> list[list[tuple[str, object]]]:
+    """The teaching bag's states, poses and successful recorder events, one list per demonstration
+    (from the messages before its start_demo to its finish_demo)."""
+    segments, current = [], []
+    for topic, message, _ in read_messages(BAGS / "teaching.mcap", ["/joint_states", "/drill/pose",
+                                                                    "/kp_recorder/events"]):
+        if topic == "/kp_recorder/events":
+            event = json.loads(message.data)
+            if not event["ok"]:
+                continue
+            message = event
+        current.append((topic, message))
+        if topic == "/kp_recorder/events" and message["event"] == "finish_demo":
+            segments.append(current)
+            current = []
+    return segments
+
+
 def test_replayed_teaching_session_reproduces_the_demonstrations(ros, launch, tmp_path):
+    """Each demonstration's states, poses and service calls replayed to a real recorder. Before each
+    insert_here the messages it used are published again as the latest; a loaded machine can still deliver
+    the call before them (two topics), which the recorder's event shows: the harness then discards that
+    demonstration and replays it again (the recorder used what it had, as it should)."""
     demo_dir = tmp_path / "demos"
     launch("kp_recorder", "--ros-args", "-p", f"demo_dir:={demo_dir}")
     joints = ros.node.create_publisher(JointState, "/joint_states", RELIABLE)
     drill = ros.node.create_publisher(PoseStamped, "/drill/pose", RELIABLE)
+    events = []
+    ros.node.create_subscription(String, "/kp_recorder/events", lambda m: events.append(json.loads(m.data)),
+                                 EVENT_LOG)
     assert ros.spin_until(lambda: joints.get_subscription_count() > 0 and drill.get_subscription_count() > 0, 20)
-    recent = {"/joint_states": {}, "/drill/pose": {}}
-    last_state = None
-    for topic, message, _ in read_messages(BAGS / "teaching.mcap", ["/joint_states", "/drill/pose",
-                                                                    "/kp_recorder/events"]):
-        if topic != "/kp_recorder/events":
-            (joints if topic == "/joint_states" else drill).publish(message)
-            last_state = message if topic == "/joint_states" else last_state
-            # keyed as the recorder computes a stamp; the sim restarts its clock for every
-            # demonstration, so only the latest message of a stamp counts
-            recent[topic][message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec] = message
-            continue
-        event = json.loads(message.data)
-        if not event["ok"]:
-            continue
-        if event["event"] == "insert_here":  # the recorder used the messages with these stamps
-            used = [(joints, recent["/joint_states"][event["joint_state_stamp"]])]
-            used += [(drill, recent["/drill/pose"][stamp]) for stamp in event.get("frame_stamps", {}).values()]
-            for _ in range(10):  # make sure they are the latest ones when the call arrives
-                for publisher, used_message in used:
-                    publisher.publish(used_message)
-                ros.spin_for(0.01)
-        response = ros.call(Trigger, f"/kp_recorder/{event['event']}")
-        deadline = time.monotonic() + 20.0
-        while (event["event"] == "start_demo" and "no joint state received yet" in response.message
-               and time.monotonic() < deadline):  # the published states are not in yet: send the latest again
-            joints.publish(last_state)
-            ros.spin_for(0.05)
-            response = ros.call(Trigger, "/kp_recorder/start_demo")
-        assert response.success, f"{event['event']}: {response.message}"
+
+    def replay(segment) -> bool:
+        """Replay one demonstration; False when an insert_here used other messages than the recorded one."""
+        recent = {"/joint_states": {}, "/drill/pose": {}}
+        last_state = None
+        for topic, message in segment:
+            if topic != "/kp_recorder/events":
+                (joints if topic == "/joint_states" else drill).publish(message)
+                last_state = message if topic == "/joint_states" else last_state
+                # keyed as the recorder computes a stamp; the sim restarts its clock for every
+                # demonstration, so only the latest message of a stamp counts
+                recent[topic][message.header.stamp.sec + 1e-9 * message.header.stamp.nanosec] = message
+                continue
+            if message["event"] == "insert_here":  # the recorder used the messages with these stamps
+                used = [(joints, recent["/joint_states"][message["joint_state_stamp"]])]
+                used += [(drill, recent["/drill/pose"][stamp]) for stamp in message.get("frame_stamps", {}).values()]
+                for _ in range(10):  # make sure they are the latest ones when the call arrives
+                    for publisher, used_message in used:
+                        publisher.publish(used_message)
+                    ros.spin_for(0.01)
+            count = len(events)
+            response = ros.call(Trigger, f"/kp_recorder/{message['event']}")
+            deadline = time.monotonic() + 20.0
+            while (message["event"] == "start_demo" and "no joint state received yet" in response.message
+                   and time.monotonic() < deadline):  # the published states are not in yet: send the latest again
+                joints.publish(last_state)
+                ros.spin_for(0.05)
+                response = ros.call(Trigger, "/kp_recorder/start_demo")
+            assert response.success, f"{message['event']}: {response.message}"
+            if message["event"] == "insert_here":
+                assert ros.spin_until(lambda: len(events) > count, 30), "no insert_here event"
+                got = events[-1]
+                if (got["joint_state_stamp"] != message["joint_state_stamp"]
+                        or got.get("frame_stamps", {}) != message.get("frame_stamps", {})):
+                    assert ros.call(Trigger, "/kp_recorder/discard_demo").success
+                    return False
+        return True
+
+    for segment in _teaching_segments():
+        assert any(replay(segment) for _ in range(3)), "three replays of a demonstration used other messages"
     replayed = sorted(demo_dir.glob("demo_*.json"))
     committed = committed_demonstrations()
     assert [p.name for p in replayed] == [Path(d.source).name for d in committed]
