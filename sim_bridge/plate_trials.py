@@ -19,9 +19,17 @@ is recovered when the plate's centre comes to rest (:data:`QUIET` s) within :dat
 of :data:`~sim_bridge.plate_pushing.CENTRE`, at most :data:`RECOVERY_TIME` after the end of its
 drag; a drag's recovery includes the nudge that interrupts it (both end when the plate rests there).
 
+Re-timing (``--retiming``, issue 16): the controller re-times the rest of the motion whenever a new
+context moves a remaining key position (:class:`~kp_promp.skill.RetimingOptions`), as ``kp_controller``
+does with ``-p retiming:=true``; here synchronously, in ``set_context`` (no worker thread: a session
+is lockstep and deterministic). Either way the session reports the peaks of ``|v| / v_max`` and
+``|a| / a_max`` per axis along the fused mean trajectory the controller tracks
+(:meth:`~kp_promp.skill.SkillController.reference_state` at every cycle of every run), the runs'
+durations and the number of re-timings (:class:`Session`).
+
 Command line (prints the table of the README)::
 
-    python -m sim_bridge.plate_trials [--seed 0] [--disturbances 6]
+    python -m sim_bridge.plate_trials [--seed 0] [--disturbances 6] [--retiming]
 """
 
 from __future__ import annotations
@@ -40,11 +48,11 @@ from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, learn
 from kp_promp.skill import ControllerGains, SkillController
 from sim_bridge.camera import CameraConfig
-from sim_bridge.plate_pushing import CENTRE, PlatePushingScene
+from sim_bridge.plate_pushing import CENTRE, PLATE_COMPONENTS, PlatePushingScene
 from sim_bridge.study.scene import panda_model
 
-__all__ = ["DISTURBANCES", "PlateCamera", "Recovery", "SUCCESS_RADIUS", "learn_plate_model", "main",
-           "run_session"]
+__all__ = ["DISTURBANCES", "PlateCamera", "Recovery", "SUCCESS_RADIUS", "Session", "learn_plate_model", "main",
+           "run", "run_session"]
 
 V_MAX, A_MAX = 0.15, 2.0
 DISTURBANCES = 6
@@ -67,13 +75,14 @@ PUSHED_KEY = 5
 
 
 def learn_plate_model(folder: str | Path | None = None) -> KPModel:
-    """The skill learned from the demonstrations: base frame, context (plate x, y), one component."""
+    """The skill learned from the demonstrations: base frame, context (plate x, y), one component per
+    sector of :data:`~sim_bridge.plate_pushing.DEMO_SECTORS` (:data:`~sim_bridge.plate_pushing.PLATE_COMPONENTS`)."""
     if folder is None:
         folder = Path(__file__).resolve().parents[1] / "kp_promp" / "data" / "plate_pushing"
     paths = sorted(Path(folder).glob("*.json"))
     if not paths:
         raise ValueError(f"{folder}: no demonstration files (*.json)")
-    return learn(load_demonstrations(paths), V_MAX, A_MAX)
+    return learn(load_demonstrations(paths), V_MAX, A_MAX, components=PLATE_COMPONENTS)
 
 
 class PlateCamera:
@@ -126,14 +135,18 @@ class Recovery:
 class _Session:
     """The repeated skill, the camera and the disturbance script in one scene (see the module docstring)."""
 
-    def __init__(self, model: KPModel, seed: int, observe: Callable[[PlatePushingScene], None] | None):
+    def __init__(self, model: KPModel, seed: int, observe: Callable[[PlatePushingScene], None] | None,
+                 retiming: bool = False):
         self.rng = np.random.default_rng(seed)
         self.scene = PlatePushingScene("plate2", seed=seed)
         self.scene.set_plate(CENTRE)
         self.observe = observe
         self.camera = PlateCamera(CameraConfig(), np.random.default_rng(seed + 1000))
         self.controller = SkillController(model, ControllerGains(), robot=panda_model(),
-                                          dt=self.scene.control_period)
+                                          dt=self.scene.control_period, retiming=retiming)
+        self.peaks = np.zeros((2, 3))  # largest |v|, |a| (x, y, z) of the tracked mean so far
+        self.durations: list[float] = []  # of the finished runs (their last plan)
+        self.retimings = 0  # re-timings switched to in the finished runs
         self.seen: NDArray | None = None
         self.running, self.runs = False, 0
         self.state = self.scene.state()
@@ -161,6 +174,9 @@ class _Session:
             if self.running:
                 controller.set_context(measurement)
         if self.seen is not None and (not self.running or controller.done):
+            if self.running:
+                self.durations.append(controller.plan.duration)
+                self.retimings += controller.retimings
             for event in controller.start(self.state.position[:7], self.state.velocity[:7], {}, context=self.seen):
                 scene.gripper(event.action == "close")
             self.running, self.runs = True, self.runs + 1
@@ -171,6 +187,7 @@ class _Session:
             if result.torque is None:
                 return f"controller refused: {result.reason}"
             torque = result.torque
+            self.peaks = np.maximum(self.peaks, np.abs(controller.reference_state()[1:]))
         self.state = scene.step(torque)
         if self.observe is not None:
             self.observe(scene)
@@ -241,13 +258,34 @@ def _disturb(session: _Session, kind: str, target: NDArray) -> _Disturbed:
                       end, reason)
 
 
+@dataclass(frozen=True)
+class Session:
+    """What a session gave: the recoveries, and along the tracked mean of all its runs the peaks of
+    ``|v| / v_max`` and ``|a| / a_max`` (3,) per axis; the durations (s) of its finished runs (their
+    last plan: re-timed, if it was), the re-timings switched to in them, and the sim time (s)."""
+
+    recoveries: list[Recovery]
+    velocity_peak: NDArray
+    acceleration_peak: NDArray
+    durations: list[float]
+    retimings: int
+    time: float
+
+
 def run_session(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
-                observe: Callable[[PlatePushingScene], None] | None = None) -> list[Recovery]:
+                observe: Callable[[PlatePushingScene], None] | None = None, retiming: bool = False) -> list[Recovery]:
     """One session of ``disturbances`` disturbances (see the module docstring); one :class:`Recovery` each.
 
-    ``observe`` is called with the scene after every step (e.g. to render it).
+    ``observe`` is called with the scene after every step (e.g. to render it); ``retiming`` turns on the
+    controller's online re-timing.
     """
-    session = _Session(model, seed, observe)
+    return run(model, seed, disturbances, observe, retiming).recoveries
+
+
+def run(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
+        observe: Callable[[PlatePushingScene], None] | None = None, retiming: bool = False) -> Session:
+    """:func:`run_session` with the limits and timing of the runs (:class:`Session`)."""
+    session = _Session(model, seed, observe, retiming)
     scene = session.scene
     _window(session, lambda: session.running, 1.0)  # the first measurement starts the skill
     recoveries: list[Recovery] = []
@@ -268,7 +306,18 @@ def run_session(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
                                        session.runs, reason))
         if reason:
             break
-    return recoveries
+    return Session(recoveries, session.peaks[0] / model.v_max, session.peaks[1] / model.a_max, session.durations,
+                   session.retimings, scene.time)
+
+
+def format_limits(result: Session) -> str:
+    """The peaks against the limits and the runs' timing, one line."""
+    durations = np.array(result.durations) if result.durations else np.full(1, np.nan)
+    return (f"peaks along the tracked mean: |v|/v_max {' '.join(f'{v:.2f}' for v in result.velocity_peak)}, "
+            f"|a|/a_max {' '.join(f'{a:.2f}' for a in result.acceleration_peak)} (x y z); "
+            f"{len(result.durations)} finished runs of {durations.mean():.2f} s "
+            f"({durations.min():.2f}-{durations.max():.2f}), {result.retimings} re-timings; "
+            f"session {result.time:.1f} s")
 
 
 def format_table(recoveries: Sequence[Recovery]) -> str:
@@ -289,12 +338,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_bridge.plate_trials", description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--disturbances", type=int, default=DISTURBANCES)
+    parser.add_argument("--retiming", action="store_true", help="re-time the rest of a run on every moved context")
     args = parser.parse_args(argv)
     if args.disturbances < 1 or args.seed < 0:
         parser.error("--disturbances must be positive and --seed non-negative")
-    recoveries = run_session(learn_plate_model(), args.seed, args.disturbances)
-    print(format_table(recoveries))
-    return 0 if all(r.recovered for r in recoveries) else 1
+    result = run(learn_plate_model(), args.seed, args.disturbances, retiming=args.retiming)
+    print(format_table(result.recoveries))
+    print(format_limits(result))
+    return 0 if all(r.recovered for r in result.recoveries) else 1
 
 
 if __name__ == "__main__":
