@@ -6,12 +6,17 @@ dinner plate as a disc: 200 mm across, 15 mm high, 0.45 kg, friction 0.3 on the 
 centre's x, y in ``panda_link0`` is the task context ``s`` (eq. 4-5): the key positions move
 with it.
 
-The skill (:func:`teaching_plan`) pushes the plate from its right (it is displaced towards
-``-y``) to :data:`CENTRE`, the middle of the robot's workspace on the table: above a point
-behind the plate, down behind it, push (the closed fingers' front along the push), retract up.
-Above and behind the plate are stops (``insert_here`` twice), so that the descent and the push
-are straight rest-to-rest segments. Scenarios ``plate1``..``plate12`` are the demonstrations'
-plate positions. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate elsewhere by a
+The skill (:func:`teaching_plan`) pushes the plate from where it is to :data:`CENTRE`, the middle
+of the robot's workspace on the table, along the plate-to-centre direction: above a point behind
+the plate, down behind it, push (the closed fingers' front along the push), retract up. Above and
+behind the plate are stops (``insert_here`` twice), so that the descent and the push are straight
+rest-to-rest segments. The demonstrations (:data:`DEMO_SECTORS`) come in three sectors around the
+centre, one mixture component each (:data:`PLATE_COMPONENTS`, section III-B: the context chooses
+it): plates on the near side (pushed towards ``+y``, where the drags put them) and on either side
+in x (pushed towards ``-x`` or ``+x``, where a nudge across the push leaves them). Within a sector
+the push direction turns by at most about 70 degrees, which eq. 5 (linear in the context) follows;
+the three together cover every direction a plate in the disturbances' area needs. Scenarios
+``plate1``.. are the demonstrations' plate positions, sector by sector. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate elsewhere by a
 force on it, as a hand pulling it away; the sim node asks for one on ``sim/plate_pushing/drag``
 (:mod:`sim_bridge.node`), for :data:`DRAG_DURATION` s.
 """
@@ -19,21 +24,23 @@ force on it, as a hand pulling it away; the sim node asks for one on ``sim/plate
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 from kp_promp.demonstration import Demonstration
-from kp_promp.robot import READY_CONFIGURATION
+from kp_promp.robot import READY_CONFIGURATION, PandaModel
 from kp_promp.transforms import Pose
+from sim_bridge.control import solve_ik
 from sim_bridge.model import build_model, world_geom
 from sim_bridge.scenarios import TABLE_TOP, Scenario
 from sim_bridge.sim import PandaScene, SimState
 from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
 
-__all__ = ["CENTRE", "CONTEXT_NAMES", "DRAG_DURATION", "MAX_DRAG_REACH", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS",
-           "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
+__all__ = ["CENTRE", "CONTEXT_NAMES", "DRAG_DURATION", "HOME", "MAX_DRAG_REACH", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS",
+           "PLATE_COMPONENTS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE", "DEMO_SECTORS",
            "PlatePushingScene", "PlateScenario", "add_plate", "make_plate_scenario", "teach", "teaching_plan"]
 
 PLATE_RADIUS = 0.100
@@ -44,8 +51,10 @@ _PLATE_FRICTION = (0.3, 0.005, 0.0001)
 CONTEXT_NAMES = ("plate.x", "plate.y")
 #: Where the skill pushes the plate's centre to (x, y in panda_link0, m).
 CENTRE = (0.55, 0.0)
-#: TCP height (m) while pushing: the fingertips, 9 mm below the TCP, at the plate's mid-height.
-_PUSH_HEIGHT = TABLE_TOP + 0.016
+#: TCP height (m) while pushing: the fingertips, 9 mm below the TCP, 5 mm above the table (the plate's
+#: edge is 0-15 mm). At 16 mm (the tips at mid-height) the stretched arm of a push towards -x lifted the
+#: hand by 7 mm and the fingers rode over the plate's edge; at 12 mm the pushes went 2-3 cm past.
+_PUSH_HEIGHT = TABLE_TOP + 0.014
 _ABOVE = 0.10
 #: Closed fingers' front: half their depth along the push (m).
 _FINGER_FRONT = 0.012
@@ -63,6 +72,14 @@ def _top_down(yaw: float) -> NDArray:
     return np.array([np.cos(yaw / 2), np.sin(yaw / 2), 0.0, 0.0])
 
 
+#: Where every demonstration starts and ends (the TCP above the centre, the fingers along +y): a run of
+#: the repeating skill then starts where the demonstrations did, so that the start position (which the
+#: responsibilities of section III-B and the conditioning on the start both see) neither chooses the
+#: component nor moves the key positions. Started from the previous push's retract instead, the
+#: responsibilities followed the start, not the plate.
+HOME = Pose(np.array([*CENTRE, TABLE_TOP + 0.20]), _top_down(np.pi / 2))
+
+
 def add_plate(spec: mujoco.MjSpec) -> None:
     """Add the plate (a free disc) to the lab's spec."""
     body = spec.worldbody.add_body(name="plate", pos=[*CENTRE, TABLE_TOP + PLATE_HEIGHT / 2])
@@ -78,8 +95,8 @@ def push_direction(plate: NDArray) -> NDArray:
 
 
 def teaching_plan(plate: NDArray) -> list[Waypoint]:
-    """Waypoints after the start pose for a plate at ``plate`` (2,): above behind it, behind it
-    (both stops), pushed to the centre, retracted up."""
+    """Waypoints after the start pose (:data:`HOME`) for a plate at ``plate`` (2,): above behind it,
+    behind it (both stops), pushed to the centre, retracted up, back at :data:`HOME`."""
     plate = np.asarray(plate, dtype=float)
     direction = push_direction(plate)
     orientation = _top_down(float(np.arctan2(direction[1], direction[0])))  # the fingers' front along the push
@@ -88,7 +105,8 @@ def teaching_plan(plate: NDArray) -> list[Waypoint]:
     return [Waypoint("above_behind", Pose(behind + [0, 0, _ABOVE], orientation), stop=True),
             Waypoint("behind", Pose(behind, orientation), stop=True),
             Waypoint("pushed", Pose(pushed, orientation)),
-            Waypoint("retract", Pose(pushed + [0, 0, _ABOVE], orientation))]
+            Waypoint("retract", Pose(pushed + [0, 0, _ABOVE], orientation)),
+            Waypoint("home", HOME)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,25 +116,53 @@ class PlateScenario(Scenario):
     plate: tuple[float, float] = CENTRE
 
 
-#: The demonstrations' plate positions: eight 12-21 cm from the centre and four 4-8 cm from it, so that
-#: the context the live skill goes through while it pushes (the plate nearing the centre) is taught too
-#: (eq. 5 is linear in the context: without the near ones the push's end was extrapolated 2-3 cm long).
-_DEMO_PLATES = ((0.50, -0.12), (0.55, -0.13), (0.60, -0.12), (0.50, -0.20), (0.55, -0.21), (0.60, -0.20),
-                (0.52, -0.16), (0.58, -0.17), (0.53, -0.06), (0.57, -0.06), (0.55, -0.08), (0.55, -0.04))
-_PRESETS = {f"plate{k + 1}": PlateScenario(f"plate{k + 1}", _PARKED_DRILL, READY_CONFIGURATION.copy(), "T1", None,
-                                           f"plate pushing, demonstration plate position {k + 1}", plate=xy)
-            for k, xy in enumerate(_DEMO_PLATES)}
-PLATE_SCENARIO_NAMES: tuple[str, ...] = tuple(_PRESETS)
+def _polar(distance: float, degrees: float) -> tuple[float, float]:
+    """The point ``distance`` (m) from :data:`CENTRE` at ``degrees`` from +x (x, y)."""
+    angle = np.deg2rad(degrees)
+    return (round(float(CENTRE[0] + distance * np.cos(angle)), 3), round(float(CENTRE[1] + distance * np.sin(angle)), 3))
+
+
+#: The demonstrations' plate positions per sector (name -> plates (x, y)), one mixture component each.
+#: Near side (pushed towards +y): eight 12-21 cm from the centre (the drags' area) and four 4-8 cm from
+#: it, so that the context the live skill goes through while it pushes (the plate nearing the centre)
+#: is taught too (eq. 5 is linear in the context: without the near ones the push's end was
+#: extrapolated 2-3 cm long). The sides in x (pushed towards -x, +x): 5, 8 and 11 cm from the centre
+#: at three angles, tilted towards the near side (where the plates come from); the fingers start 14 cm
+#: behind the plate, up to 0.79 m out from the base for the far side. Not (0.11 m, 15 degrees): there
+#: the hand turns 105 degrees from home, joint 7 near its limit, and the push missed the centre by 4 cm.
+DEMO_SECTORS: dict[str, tuple[tuple[float, float], ...]] = {
+    "near": ((0.50, -0.12), (0.55, -0.13), (0.60, -0.12), (0.50, -0.20), (0.55, -0.21), (0.60, -0.20),
+             (0.52, -0.16), (0.58, -0.17), (0.53, -0.06), (0.57, -0.06), (0.55, -0.08), (0.55, -0.04)),
+    "far_x": tuple(_polar(r, a) for r in (0.05, 0.08, 0.11) for a in (-50.0, -15.0, 15.0) if (r, a) != (0.11, 15.0)),
+    "near_x": tuple(_polar(r, a) for r in (0.05, 0.08, 0.11) for a in (230.0, 195.0, 165.0)),
+}
+#: Mixture components of the plate-pushing model: one per sector of :data:`DEMO_SECTORS`.
+PLATE_COMPONENTS = len(DEMO_SECTORS)
+_DEMO_PLATES = tuple(xy for plates in DEMO_SECTORS.values() for xy in plates)
+PLATE_SCENARIO_NAMES: tuple[str, ...] = tuple(f"plate{k + 1}" for k in range(len(_DEMO_PLATES)))
+
+
+@lru_cache(maxsize=1)
+def _home_configuration() -> NDArray:
+    """The joints (7,) at :data:`HOME` (the ready pose's elbow)."""
+    return solve_ik(PandaModel(), HOME, READY_CONFIGURATION)
+
+
+@lru_cache(maxsize=None)
+def _preset(name: str) -> PlateScenario:
+    k = PLATE_SCENARIO_NAMES.index(name)
+    return PlateScenario(name, _PARKED_DRILL, _home_configuration().copy(), "T1", None,
+                         f"plate pushing, demonstration plate position {k + 1}", plate=_DEMO_PLATES[k])
 
 
 def make_plate_scenario(name: str | Scenario, seed: int = 0) -> PlateScenario:
     """The plate-pushing preset ``name`` (one of :data:`PLATE_SCENARIO_NAMES`); a PlateScenario as it is."""
     if isinstance(name, PlateScenario):
         return name
-    if name not in _PRESETS:
+    if name not in PLATE_SCENARIO_NAMES:
         raise ValueError(f"scenario: unknown plate-pushing scenario {name!r}; expected one of "
                          f"{', '.join(PLATE_SCENARIO_NAMES)}")
-    return _PRESETS[name]
+    return _preset(name)
 
 
 class PlatePushingScene(PandaScene):

@@ -15,7 +15,8 @@ from kp_promp.demonstration import load_demonstrations
 from kp_promp.ros.common import LATCHED
 from kp_promp.skill import SkillController
 from sim_bridge.lockstep import LockstepDriver
-from sim_bridge.plate_pushing import CENTRE, PLATE_MASS, PLATE_RADIUS, PlatePushingScene, teaching_plan
+from sim_bridge.plate_pushing import (CENTRE, DEMO_SECTORS, PLATE_COMPONENTS, PLATE_MASS, PLATE_RADIUS,
+                                     PlatePushingScene, teaching_plan)
 from sim_bridge.plate_trials import SUCCESS_RADIUS, learn_plate_model, run_session
 from sim_bridge.tasks import scene_class
 
@@ -48,21 +49,30 @@ def test_the_plate_slides_under_a_drag_and_rests_without_one():
 def test_demonstrations_carry_the_plate_as_context_and_the_keys_follow_it(model):
     folder = Path(__file__).parents[1] / "kp_promp" / "data" / "plate_pushing"
     demos = load_demonstrations(sorted(folder.glob("*.json")))
-    assert len(demos) == 12
+    assert len(demos) == sum(len(plates) for plates in DEMO_SECTORS.values()) == 29
     for demo in demos:
         assert demo.frames == {} and demo.context.shape == (2,)
         behind = demo.key_positions[3]
         assert np.linalg.norm(behind[:2] - demo.context) == pytest.approx(PLATE_RADIUS + 0.042, abs=0.01)
-    assert model.context_dim == 2
+    assert model.context_dim == 2 and model.n_components == PLATE_COMPONENTS == 3
+    # each sector's plates are explained by a component of their own (section III-B): the context chooses it
+    chosen = {name: {int(np.argmax(model.component_weights(np.array(xy)))) for xy in plates}
+              for name, plates in DEMO_SECTORS.items()}
+    assert all(len(c) == 1 for c in chosen.values()) and len(set.union(*chosen.values())) == 3, chosen
     near, far = np.array([0.52, -0.13]), np.array([0.58, -0.20])
     keys = {tuple(s): np.array([k["position"] for k in model.predict({}, s)["key_positions"]]) for s in (near, far)}
     shift = keys[tuple(far)][3, :2] - keys[tuple(near)][3, :2]  # the key behind the plate
     planned = teaching_plan(far)[1].pose.position[:2] - teaching_plan(near)[1].pose.position[:2]
     assert np.linalg.norm(shift - planned) < 0.3 * np.linalg.norm(planned), (shift, planned)
-    for predicted in keys.values():  # whatever the context, the push ends with the plate at the centre
+    # whatever the context, also off to the sides in x where no push towards +y helps, the push goes from
+    # behind the plate to where it leaves the plate at the centre
+    for s in (near, far, np.array([0.63, -0.03]), np.array([0.47, -0.03]), np.array([0.61, -0.08])):
+        predicted = np.array([k["position"] for k in model.predict({}, s)["key_positions"]])
         push = predicted[5, :2] - predicted[3, :2]
+        towards = (CENTRE - s) / np.linalg.norm(CENTRE - s)
+        assert np.degrees(np.arccos(push @ towards / np.linalg.norm(push))) < 15.0, (s, push)
         plate_end = predicted[5, :2] + push / np.linalg.norm(push) * (PLATE_RADIUS + 0.012)
-        assert np.linalg.norm(plate_end - CENTRE) < 0.015
+        assert np.linalg.norm(plate_end - CENTRE) < 0.015, (s, plate_end)
 
 
 def test_the_repeating_skill_recovers_a_drag_and_a_nudge_mid_push_with_the_live_context(model):
