@@ -7,18 +7,19 @@ centre's x, y in ``panda_link0`` is the task context ``s`` (eq. 4-5): the key po
 with it.
 
 The skill (:func:`teaching_plan`) pushes the plate from where it is to :data:`CENTRE`, the middle
-of the robot's workspace on the table, along the plate-to-centre direction: above a point behind
-the plate, down behind it, push (the closed fingers' front along the push), retract up. Above and
-behind the plate are stops (``insert_here`` twice), so that the descent and the push are straight
-rest-to-rest segments. The demonstrations (:data:`DEMO_SECTORS`) come in three sectors around the
-centre, one mixture component each (:data:`PLATE_COMPONENTS`, section III-B: the context chooses
-it): plates on the near side (pushed towards ``+y``, where the drags put them) and on either side
-in x (pushed towards ``-x`` or ``+x``, where a nudge across the push leaves them). Within a sector
-the push direction turns by at most about 70 degrees, which eq. 5 (linear in the context) follows;
-the three together cover every direction a plate in the disturbances' area needs. Scenarios
-``plate1``.. are the demonstrations' plate positions, sector by sector. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate elsewhere by a
-force on it, as a hand pulling it away; the sim node asks for one on ``sim/plate_pushing/drag``
-(:mod:`sim_bridge.node`), for :data:`DRAG_DURATION` s.
+of the robot's workspace on the table, along the plate-to-centre direction: from :data:`HOME` above
+the centre, above a point behind the plate, down behind it, push (the closed fingers' front along the
+push), retract up, back home. Above and behind the plate are stops (``insert_here`` twice), so that
+the descent and the push are straight rest-to-rest segments. The demonstrations
+(:data:`DEMO_SECTORS`) come in three sectors around the centre, one mixture component each
+(:data:`PLATE_COMPONENTS`, section III-B: the context chooses it): plates on the near side (pushed
+towards ``+y``, where the drags put them) and on either side in x (pushed towards ``-x`` or ``+x``,
+where a nudge across the push leaves them). Within a sector the push direction turns by at most
+about 70 degrees, which eq. 5 (linear in the context) follows; the three together cover the
+directions a plate in the disturbances' area needs. Scenarios ``plate1``.. are the demonstrations'
+plate positions, sector by sector. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate
+elsewhere by a force on it, as a hand pulling it away; the sim node asks for one on
+``sim/plate_pushing/drag`` (:mod:`sim_bridge.node`), for :data:`DRAG_DURATION` s.
 """
 
 from __future__ import annotations
