@@ -40,7 +40,7 @@ def peg(tmp_path_factory):
 @pytest.fixture(scope="module")
 def plate(tmp_path_factory):
     out = tmp_path_factory.mktemp("plate")
-    result = run_plate_pushing(out, demos=2, disturbances=1, seed=SEED, render=False)
+    result = run_plate_pushing(out, demos=3, disturbances=1, seed=SEED, render=False)  # one per component
     return out, result, decode_bag(result.mcap)
 
 
@@ -104,10 +104,10 @@ def test_plate_demonstrations_carry_the_context_and_the_model_is_learned_from_th
     out, result, _ = plate
     folder = out / "demos" / "plate_pushing"
     files = sorted(folder.glob("*.json"))
-    assert [f.name for f in files] == ["demo_001.json", "demo_002.json"]
+    assert [f.name for f in files] == ["demo_001.json", "demo_002.json", "demo_003.json"]
     demonstrations = load_demonstrations(files)
     assert all(d.context_names == CONTEXT_NAMES and d.context.shape == (2,) for d in demonstrations)
-    assert not np.allclose(demonstrations[0].context, demonstrations[1].context, atol=0.01)  # two plate positions
+    assert not np.allclose(demonstrations[0].context, demonstrations[1].context, atol=0.01)  # other plate positions
     model = KPModel.load(result.model)
     assert model.context_dim == 2
     assert model.to_document() == learn_plate_model(folder).to_document()
