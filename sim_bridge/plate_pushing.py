@@ -40,8 +40,8 @@ from sim_bridge.scenarios import TABLE_TOP, Scenario
 from sim_bridge.sim import PandaScene, SimState
 from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_scene
 
-__all__ = ["CENTRE", "CONTEXT_NAMES", "DRAG_DURATION", "HOME", "MAX_DRAG_REACH", "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS",
-           "PLATE_COMPONENTS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE", "DEMO_SECTORS",
+__all__ = ["CENTRE", "CONTEXT_NAMES", "DEMO_SECTORS", "DRAG_DURATION", "HOME", "MAX_DRAG_REACH", "PLATE_COMPONENTS",
+           "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
            "PlatePushingScene", "PlateScenario", "add_plate", "make_plate_scenario", "teach", "teaching_plan"]
 
 PLATE_RADIUS = 0.100
@@ -120,7 +120,8 @@ class PlateScenario(Scenario):
 def _polar(distance: float, degrees: float) -> tuple[float, float]:
     """The point ``distance`` (m) from :data:`CENTRE` at ``degrees`` from +x (x, y)."""
     angle = np.deg2rad(degrees)
-    return (round(float(CENTRE[0] + distance * np.cos(angle)), 3), round(float(CENTRE[1] + distance * np.sin(angle)), 3))
+    return (round(float(CENTRE[0] + distance * np.cos(angle)), 3),
+            round(float(CENTRE[1] + distance * np.sin(angle)), 3))
 
 
 #: The demonstrations' plate positions per sector (name -> plates (x, y)), one mixture component each.

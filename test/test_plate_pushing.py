@@ -16,7 +16,7 @@ from kp_promp.ros.common import LATCHED
 from kp_promp.skill import SkillController
 from sim_bridge.lockstep import LockstepDriver
 from sim_bridge.plate_pushing import (CENTRE, DEMO_SECTORS, PLATE_COMPONENTS, PLATE_MASS, PLATE_RADIUS,
-                                     PlatePushingScene, teaching_plan)
+                                      PlatePushingScene, teaching_plan)
 from sim_bridge.plate_trials import SUCCESS_RADIUS, learn_plate_model, run_session
 from sim_bridge.tasks import scene_class
 
