@@ -499,6 +499,42 @@ def test_robot_description_modes():
         viz.robot_description("obj")
 
 
+def _decode_marker_array(data: bytes) -> list:
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+    return list(deserialize_message(data, MarkerArray).markers)
+
+
+def test_model_markers_of_a_context_model_follow_the_plate():
+    """A plate-pushing model (context plate.x, plate.y): its key positions and mean path are eq. 5 at the
+    context the plate's pose gives, and move with the plate."""
+    from geometry_msgs.msg import PoseStamped
+    from std_msgs.msg import String
+    from sim_bridge.plate_trials import learn_plate_model
+    model = learn_plate_model()
+    log = Warnings()
+    sink = MemorySink()
+    derived = viz.DerivedChannels(sink, logger=log, frames=(), scene="plate_pushing", model_period=0.0)
+    derived.on_message("/kp_learner/model", String(data=model.to_json()), 1)
+    assert "/kp_viz/model" not in sink.messages  # no plate pose yet: waits
+    for k, (x, y) in enumerate(((0.52, -0.13), (0.58, -0.20))):
+        plate = PoseStamped()
+        plate.header.frame_id = "panda_link0"
+        plate.pose.position.x, plate.pose.position.y, plate.pose.orientation.w = x, y, 1.0
+        derived.on_message("/plate/pose", plate, 10 + k)
+        (_, data), = sink.messages["/kp_viz/model"][k:k + 1]
+        markers = _decode_marker_array(data)
+        keys = sorted((m for m in markers if m.ns == "key_positions"), key=lambda m: m.id)
+        expected = model.predict({}, np.array([x, y]))["key_positions"]
+        assert len(keys) == len(expected) == model.n_key_positions
+        for marker, key in zip(keys, expected):
+            assert np.allclose(_vector(marker.pose.position), key["position"], atol=1e-12)
+    assert not log.lines, log.lines
+    first, second = (_decode_marker_array(d) for _, d in sink.messages["/kp_viz/model"][:2])
+    begin = [next(m for m in markers if m.ns == "key_positions" and m.id == 1) for markers in (first, second)]
+    assert np.linalg.norm(_vector(begin[1].pose.position) - _vector(begin[0].pose.position)) > 0.05
+
+
 class MemorySink:
     def __init__(self, recorded=()):
         self.topics, self.messages = set(recorded), defaultdict(list)

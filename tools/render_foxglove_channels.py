@@ -8,7 +8,7 @@ decodes them with mcap_ros2's decoder and draws, at ``--time`` seconds into the 
 the arm as ``robot_description``'s boxes placed by ``/tf`` and ``/tf_static``, the markers of the
 scene ``--scene`` (``drill``, ``peg_in_hole``, ``plate_pushing``: boxes, cylinders as 24-sided
 prisms, spheres; each in its tf frame), and the model's key positions, mean path and 2-sigma tube
-(none for a model that needs a context, as the derived channels draw none). A matplotlib rendering
+(for a model with a context, at the context its objects' poses give). A matplotlib rendering
 of the same messages, not a Foxglove screenshot.
 
     .venv/bin/python tools/render_foxglove_channels.py bags/handover.mcap --model bags/model.json \\

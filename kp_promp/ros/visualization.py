@@ -20,7 +20,8 @@ standard types with ``ros2msg`` schemas. Topics are those of the recorder's name
   ``panda_hand_tcp``); ``plate_pushing``: the plate (a cylinder in the ``plate`` frame) and, flat
   on the table, the target's success radius. Parts in a frame other than ``panda_link0`` are
   frame-locked.
-- ``ns/kp_viz/model`` (MarkerArray, latched): from ``ns/kp_learner/model`` and the frames' poses,
+- ``ns/kp_viz/model`` (MarkerArray, latched): from ``ns/kp_learner/model`` and the frames' poses (and
+  for a model with a task context, the context its objects' poses give, e.g. ``plate/pose``),
   the key positions (coloured by gripper state, numbered), their 2-sigma ellipsoids, the mean path
   and its 2-sigma tube (eq. 5: :meth:`kp_promp.model.KPModel.trajectory_distribution`).
 - ``ns/kp_viz/key_positions`` (MarkerArray, latched): from ``ns/kp_recorder/key_positions``,
@@ -87,6 +88,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 
 from kp_promp import quaternion as quat
+from kp_promp.context import context_objects, context_values
 from kp_promp.model import KPModel
 from kp_promp.robot import BASE_FRAME, PandaModel, link_kinematics, panda_description_dir, panda_urdf_path
 from kp_promp.ros.bag import BagWriter, checked_definition, message_class, type_hash
@@ -813,18 +815,26 @@ class DerivedChannels:
                 return
         if any(f != "base" and f not in self._poses for f in model.frames):
             return  # the markers wait for a pose of every frame of the model
-        if model.context_dim:
-            self._log.warn("model_context", "derived channels: the model needs a context: no model markers")
-            self._model_dirty = False
-            return
+        context = None
+        if model.context_dim:  # eq. 5 at the context the objects' poses give (the plate's x, y)
+            missing = [o for o in context_objects(model.context_names) if o not in self._pose_topics.values()]
+            if missing:
+                self._log.warn("model_context", f"derived channels: no pose topic of the context object(s) "
+                                                f"{', '.join(missing)}: no model markers")
+                return
+            try:
+                context = context_values(model.context_names, self._poses)
+            except ValueError:
+                return  # the markers wait for a pose of every context object
         poses = {f: self._poses[f] for f in model.frames if f != "base"}
-        self._write("model", MARKER_ARRAY, LATCHED, lambda: self._model_markers(model, poses, log_time), log_time)
+        self._write("model", MARKER_ARRAY, LATCHED, lambda: self._model_markers(model, poses, context, log_time),
+                    log_time)
         self._model_poses, self._model_time, self._model_dirty = dict(self._poses), log_time, False
 
-    def _model_markers(self, model: KPModel, poses: Mapping[str, Pose], stamp: int) -> bytes:
-        prediction = model.predict(poses)
+    def _model_markers(self, model: KPModel, poses: Mapping[str, Pose], context: NDArray | None, stamp: int) -> bytes:
+        prediction = model.predict(poses, context)
         t = np.linspace(0.0, model.timing.total, self.path_samples)
-        mean, covariance = model.trajectory_distribution(t, poses)
+        mean, covariance = model.trajectory_distribution(t, poses, context)
         markers = [_marker("mean_path", 0, LINE_STRIP, BASE_FRAME, stamp, scale=(0.004, 0, 0),
                            color=(0.1, 0.35, 0.95, 1.0), points=mean),
                    _marker("tube_2sigma", 0, TRIANGLE_LIST, BASE_FRAME, stamp, color=(0.2, 0.5, 1.0, 0.25),
