@@ -103,6 +103,17 @@ def test_the_sim_node_publishes_the_plate_pose_and_status(ros, launch):
     assert statuses[-1]["distance"] == pytest.approx(0.21, abs=1e-3) and statuses[-1]["dragged"] is False
 
 
+def start_once_the_controller_has_a_plate_pose(ros, driver, controller) -> None:
+    """``~/start``, stepping the lockstep sim a camera period further before each retry: the controller's
+    best-effort subscription to /plate/pose may match after the poses so far were sent (discovery takes
+    0.1 s, sometimes seconds), and a lockstep sim publishes a new pose only when time runs."""
+    for _ in range(300):  # a hang guard: 10 s of sim time
+        if ros.call(Trigger, "/kp_controller/start").success:
+            return
+        driver.run(ros.executor, steps=34)
+    raise AssertionError(f"kp_controller did not start:\n{controller.output()}")
+
+
 def test_the_controller_follows_the_plate_the_sim_drags(ros, launch, model):
     """sim_bridge (plate scenario) and kp_controller (frames:=[plate]) as processes: the plate dragged
     through ``sim/plate_pushing/drag`` moves the controller's reference within a few cycles."""
@@ -124,7 +135,7 @@ def test_the_controller_follows_the_plate_the_sim_drags(ros, launch, model):
     driver.wait_for_sim(ros.executor)
     driver.run(ros.executor, steps=100)
     assert ros.spin_until(lambda: plates and "model received" in controller.output(), 30), controller.output()
-    assert ros.spin_until(lambda: ros.call(Trigger, "/kp_controller/start").success, 20), controller.output()
+    start_once_the_controller_has_a_plate_pose(ros, driver, controller)
     started = next(e for e in events if e["event"] == "started")
     s0 = np.array(started["context"])
     np.testing.assert_allclose(s0, [0.55, -0.21], atol=1e-3)
@@ -189,6 +200,8 @@ def test_a_run_starts_from_where_a_reset_put_the_plate(ros, launch, model):
     ros.node.create_publisher(String, "/kp_learner/model", LATCHED).publish(String(data=model.to_json()))
     driver = LockstepDriver(ros.node, lambda state: np.zeros(7))
     driver.wait_for_sim(ros.executor)
+    assert ros.spin_until(lambda: any(i.node_name == "kp_controller" for i in  # so that it has poses at plate5
+                                      ros.node.get_subscriptions_info_by_topic("/plate/pose")), 30)
     driver.run(ros.executor, steps=300)  # 0.3 s of sim time: the plate's poses at plate5, filtered while idle too
     assert ros.spin_until(lambda: plates and "model received" in controller.output(), 30), controller.output()
     assert set_parameter(ros, "scenario", "plate9").successful
@@ -198,7 +211,7 @@ def test_a_run_starts_from_where_a_reset_put_the_plate(ros, launch, model):
     # the controller has the first of them once this process has the second (both sent alike, 33 ms apart)
     assert ros.spin_until(lambda: len(plates) >= moved + 2, 20)
     assert (plates[-1].pose.position.x, plates[-1].pose.position.y) == pytest.approx((0.53, -0.06), abs=1e-3)
-    assert ros.spin_until(lambda: ros.call(Trigger, "/kp_controller/start").success, 20), controller.output()
+    start_once_the_controller_has_a_plate_pose(ros, driver, controller)
     started = next(e for e in events if e["event"] == "started")
     # filtered from plate5 (15 cm away) the context would lie 5-10 cm short of the new place
     np.testing.assert_allclose(started["context"], [0.53, -0.06], atol=2e-3)
