@@ -8,8 +8,8 @@ kp_viewer:
     port: 8765                   # TCP port, 0 .. 65535 (0: any free port, logged)
     # ROS topics forwarded to Foxglove (and read for the derived /tf, robot_description and markers)
     topics: ["joint_states", "drill/pose", "kp_recorder/key_positions", "kp_recorder/events", "kp_learner/model",
-             "kp_learner/mean_path", "kp_controller/reference", "kp_controller/events", "effort_controller/commands",
-             "sim/drill/true_pose"]
+             "kp_learner/mean_path", "kp_controller/reference", "kp_controller/phase", "kp_controller/events",
+             "effort_controller/commands", "sim/drill/true_pose"]
     frames: ["drill"]            # <frame>/pose is forwarded and drawn as the tf frame <frame>
     # std_srvs/Trigger services offered as Foxglove services (the service-call panel)
     services: ["kp_recorder/start_demo", "kp_recorder/insert_here", "kp_recorder/finish_demo",

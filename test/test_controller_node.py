@@ -26,11 +26,11 @@ from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 from synthetic import demo_set
 
-from kp_promp.model import learn
+from kp_promp.model import KPModel, learn
 from kp_promp.robot import JOINT_NAMES, READY_CONFIGURATION, TORQUE_LIMITS, TORQUE_RATE_LIMIT
 from kp_promp.ros.common import LATCHED, RELIABLE
 from kp_promp.ros.controller import GAIN_PARAMETERS, PARAMETER_SPECS, RUN_TIME_PARAMETERS, ControllerNode
@@ -116,6 +116,9 @@ class Controller:
         events = node.create_subscription(String, f"{namespace}/kp_controller/events",
                                           lambda m: self.events.append(json.loads(m.data)), RELIABLE)
         node.create_subscription(PoseStamped, f"{namespace}/kp_controller/reference", self.references.append, RELIABLE)
+        self.phases = []
+        node.create_subscription(Float64, f"{namespace}/kp_controller/phase", lambda m: self.phases.append(m.data),
+                                 RELIABLE)
         self.model_pub = node.create_publisher(String, f"{namespace}/kp_learner/model", LATCHED)
         self.robot = Robot(ros, joint_topic or f"{namespace}/joint_states", f"{namespace}/drill/pose")
         # a hang guard, not a budget: with background_fusion the node compiles its numba kernels before it
@@ -238,6 +241,11 @@ def test_done_ramps_to_zero_then_holds_it(ros, launch, short_model):
     controller.start()
     done = controller.wait_for("done")
     assert done["reason"] == "finished" and "skill finished" in done["message"]
+    # ~/phase after each reference: from the start to the end of the skill, never back
+    assert ros.spin_until(lambda: len(controller.phases) >= len(controller.references) > 5, 10)
+    assert np.all(np.diff(controller.phases) >= 0) and controller.phases[0] < 0.05
+    # every 10th cycle (reference_divider): the last one within 10 cycles of the end, T = 0.85 s
+    assert controller.phases[-1] == pytest.approx(KPModel.from_json(short_model).timing.total, abs=0.011)
     idle = controller.wait_for("idle")
     assert idle["reason"] == "finished"
     stop = assert_safe_stop(controller, idle)

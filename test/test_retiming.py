@@ -1,6 +1,7 @@
 """Online re-timing (kp_promp.retiming): the initial-state basis, exact limits after a push, the switch, threads."""
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -300,12 +301,14 @@ def test_the_threaded_hand_over_is_race_free(model, robot):
         thread.start()
         seen, cycles = set(), 0
         # cycles until the camera is through and several updates were taken over (on a loaded machine
-        # the worker may finish few of them per 1000 cycles); at most 10 s of phase, within the skill
+        # the worker may finish few of them per 1000 cycles); at most 5 s of phase, before the first grasp
+        # (5.5 s: the poses are frozen from a grasp on, and no update would be taken over after it)
         while (thread.is_alive() or len(seen) <= 3) and cycles < 10_000:
             cycles += 1
-            controller.step(q, dq, 0.001)
+            controller.step(q, dq, 0.0005)
+            time.sleep(0)  # yield the interpreter lock, as a node's executor does waiting for the next state
+            seen.add(id(controller._active))
             active = controller._active
-            seen.add(id(active))
             assert len(active.link_weights) == len(active.plan.links)
             for link, weights in zip(active.plan.links, active.link_weights):
                 assert weights.mean.size == 3 * link.basis.n_weights

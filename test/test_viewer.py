@@ -402,6 +402,7 @@ def test_the_layout_is_a_foxglove_export_of_what_the_viewer_and_the_bags_offer()
     fields = {topic: message_class(type_name).get_fields_and_field_types() for topic, type_name in (
         ("/effort_controller/commands", "std_msgs/msg/Float64MultiArray"),
         ("/kp_viz/tracking_error", "geometry_msgs/msg/Vector3Stamped"),
+        ("/kp_controller/phase", "std_msgs/msg/Float64"),
         ("/kp_recorder/events", "std_msgs/msg/String"))}
     topic_keys = set().union(*(_config_keys(c) for c in (
         fl.BaseRendererRosMarkerTopicSettings, fl.BaseRendererUrdfTopicSettings, fl.BaseRendererPoseTopicSettings,

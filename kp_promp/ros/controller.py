@@ -15,6 +15,8 @@ pub ``effort_controller/commands`` std_msgs/Float64MultiArray: 7 joint torques (
 pub ``~/reference`` geometry_msgs/PoseStamped: the skill's planned pose now, the mean of the
                   fused trajectory distribution and the interpolated key orientation (every
                   ``reference_divider``-th cycle).
+pub ``~/phase``   std_msgs/Float64: the skill's phase (s), after each reference (unstamped: a
+                  plot takes its log time; with phase slowing it lags the clock).
 pub ``~/events``  std_msgs/String: JSON events (started, gripper, component, retimed, done, stopped,
                   idle, stale_pose, refused) so that runs can be scored from a bag.
 sub ``joint_states`` (reliable), ``<object>/pose`` for each name in ``frames`` (best effort: a
@@ -111,7 +113,7 @@ from rclpy.node import Node
 from rclpy.signals import uninstall_signal_handlers
 from rclpy.validate_topic_name import validate_topic_name
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from kp_promp import kernels
@@ -275,6 +277,7 @@ class ControllerNode(Node):
         self._signals, self._shutting_down, self._previous_handlers = 0, False, {}
         self._command_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
         self._reference_pub = self.create_publisher(PoseStamped, "~/reference", RELIABLE)
+        self._phase_pub = self.create_publisher(Float64, "~/phase", RELIABLE)
         self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
         self._gripper = self.create_client(SetBool, "gripper/command")
         self._gripper_name = self.resolve_service_name("gripper/command")
@@ -668,6 +671,7 @@ class ControllerNode(Node):
         message.header.stamp = stamp
         message.pose = pose_to_msg(Pose(result.planned_position, result.reference_orientation))
         self._reference_pub.publish(message)
+        self._phase_pub.publish(Float64(data=float(result.phase)))  # after its reference, as often
 
     def _event(self, event: str, **fields) -> None:
         # stamped with the latest joint state's time (sim time in simulation)

@@ -112,7 +112,8 @@ from kp_promp.ros.node_cli import (ConfigurationError, cli_parameter_overrides, 
 from kp_promp.ros.parameters import Spec
 from kp_promp.ros.visualization import MESHES, SCENES, BagSink, DerivedChannels
 
-DRAIN_SECONDS = 1.0  # after a stop signal, messages already received are written for at most this long
+DRAIN_SECONDS = 60.0  # after a stop signal, a hang guard of the drain (it ends at the first message received after
+#                      the stop, or when none comes: a loaded machine can take seconds to work off its backlog)
 DRAIN_QUIET = 0.05  # ... until none has arrived for this long (a zero-timeout wait misses ready data)
 
 
@@ -211,6 +212,7 @@ class McapRecorder(Node):
         self._sim_log = self.get_parameter("log_time").value == "sim"
         self._stamped: set[str] = set()  # recorded topics whose messages begin with a header or a time
         self._clock_ns = 0  # the newest /clock time (log_time sim)
+        self._last_received = 0  # receive timestamp (ns, system clock) of the newest message written
         # a first /clock (its time may be 0: a sim that has just started) lets recording begin
         self._clock_seen = not (self._use_sim_time or self._sim_log)
         if self._use_sim_time or self._sim_log:
@@ -327,6 +329,7 @@ class McapRecorder(Node):
         else:
             logged = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
         self._writer.write(topic, data, logged, info["source_timestamp"])
+        self._last_received = info["received_timestamp"]
         if self._derived is not None and topic in self._derived.inputs:
             self._derived.on_message(topic, data, logged)
 
@@ -336,16 +339,18 @@ class McapRecorder(Node):
 
     # shutdown --------------------------------------------------------------------------------
 
-    def drain(self, executor: SingleThreadedExecutor) -> None:
-        """Write the messages already received: run callbacks until DRAIN_QUIET passes without one.
+    def drain(self, executor: SingleThreadedExecutor, stopped_ns: int | None = None) -> None:
+        """Write the messages received before the stop (``stopped_ns``, system clock; default now): run
+        callbacks until DRAIN_QUIET passes without one or a message received after the stop was written.
 
         A zero timeout would not do: with rmw_fastrtps, a zero-timeout wait does not report a
         subscription ready again while messages are pending, so such a loop stops early.
         """
+        stopped_ns = time.time_ns() if stopped_ns is None else stopped_ns
         for timer in self._timers:
             self.destroy_timer(timer)
         deadline = time.monotonic() + DRAIN_SECONDS
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and self._last_received <= stopped_ns:
             try:
                 handler, *_ = executor.wait_for_ready_callbacks(timeout_sec=DRAIN_QUIET)
             except TimeoutException:
@@ -378,7 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor.add_node(recorder)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
-        recorder.drain(executor)
+        recorder.drain(executor, time.time_ns())
         return 0
     except ConfigurationError as error:
         rclpy.logging.get_logger("mcap_recorder").fatal(f"configuration error: {error}")

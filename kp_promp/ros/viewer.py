@@ -74,7 +74,7 @@ __all__ = ["DEFAULT_SERVICES", "DEFAULT_TOPICS", "PARAMETER_SPECS", "ViewerNode"
 
 DEFAULT_TOPICS = ["joint_states", "drill/pose", "kp_recorder/key_positions", "kp_recorder/events",
                   "kp_learner/model", "kp_learner/mean_path", "kp_controller/reference",
-                  "kp_controller/events", "effort_controller/commands", "sim/drill/true_pose"]
+                  "kp_controller/phase", "kp_controller/events", "effort_controller/commands", "sim/drill/true_pose"]
 DEFAULT_SERVICES = ["kp_recorder/start_demo", "kp_recorder/insert_here", "kp_recorder/finish_demo",
                     "kp_recorder/discard_demo", "kp_learner/learn", "kp_controller/start", "kp_controller/stop"]
 TRIGGER = "std_srvs/srv/Trigger"
