@@ -73,7 +73,8 @@ TASKS = ("drill", "peg_in_hole", "plate_pushing")
 TEACH_SCENARIOS = tuple(f"demo{k}" for k in range(1, 7))
 RUN_SCENARIOS = ("test1", "handover")
 RUN_TOPICS = ("/joint_states", "/drill/pose", "/sim/drill/true_pose", "/sim/drill/status",
-              "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/events", "/clock",
+              "/effort_controller/commands", "/kp_controller/reference", "/kp_controller/phase",
+              "/kp_controller/events", "/clock",
               "/kp_learner/model")  # the model: its key positions, mean path and tube among the bag's markers
 ANALYSED_TOPICS = ["/joint_states", "/kp_controller/reference", "/sim/drill/status", "/sim/drill/true_pose",
                    "/kp_controller/events"]  # of RUN_TOPICS, what analyse_run reads
