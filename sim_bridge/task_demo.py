@@ -221,6 +221,18 @@ def teach_demonstrations(task: str, folder: Path, count: int, seed: int = 0) -> 
     return paths
 
 
+def _teach_and_learn(task: str, out: Path, demos: int, seed: int, learn_from: Callable[[Path], KPModel],
+                     started: float) -> tuple[KPModel, Path]:
+    """Teach ``demos`` demonstrations of ``task`` into ``out/demos/<task>/``, learn from those files with
+    ``learn_from`` and write ``out/model_<task>.json``; the model and its path."""
+    folder = out / "demos" / task
+    teach_demonstrations(task, folder, demos, seed)
+    model = learn_from(folder)
+    model_path = model.save(out / f"model_{task}.json")
+    _log(f"{task}: taught {demos} -> {folder}, learned {model_path.name} ({time.monotonic() - started:.0f} s)")
+    return model, model_path
+
+
 def _teach_one(task: str, name: str, seed: int) -> tuple[Demonstration, str]:
     """One demonstration, and why it failed ('' if it did not)."""
     if task == "peg_in_hole":
@@ -268,11 +280,7 @@ def run_peg_in_hole(out: Path, demos: int = PEG_DEMOS, trials: int = PEG_TRIALS,
     if not 1 <= trials <= len(PEG_TEST_SCENARIOS):
         raise ValueError(f"peg_in_hole: trials: expected 1..{len(PEG_TEST_SCENARIOS)}, got {trials}")
     started = time.monotonic()
-    folder = out / "demos" / "peg_in_hole"
-    teach_demonstrations("peg_in_hole", folder, demos, seed)
-    model = learn_peg_model(folder)
-    model_path = model.save(out / "model_peg_in_hole.json")
-    _log(f"peg_in_hole: taught {demos} -> {folder}, learned {model_path.name} ({time.monotonic() - started:.0f} s)")
+    model, model_path = _teach_and_learn("peg_in_hole", out, demos, seed, learn_peg_model, started)
     results = []
     with SceneBag(out / "bags" / "peg_in_hole.mcap", "peg_in_hole", model) as bag:
         def trial(k: int, observe_first: Callable[[PandaScene], None] | None) -> TrialResult:
@@ -359,12 +367,7 @@ def run_plate_pushing(out: Path, demos: int = PLATE_DEMOS, disturbances: int = P
     if disturbances < 1:
         raise ValueError(f"plate_pushing: disturbances: expected at least 1, got {disturbances}")
     started = time.monotonic()
-    folder = out / "demos" / "plate_pushing"
-    teach_demonstrations("plate_pushing", folder, demos, seed)
-    model = learn_plate_model(folder)
-    model_path = model.save(out / "model_plate_pushing.json")
-    _log(f"plate_pushing: taught {demos} -> {folder}, learned {model_path.name} "
-         f"({time.monotonic() - started:.0f} s)")
+    model, model_path = _teach_and_learn("plate_pushing", out, demos, seed, learn_plate_model, started)
     recoveries: list[Recovery] = []
     with SceneBag(out / "bags" / "plate_pushing.mcap", "plate_pushing", model) as bag:
         def session(capture: Callable[[PandaScene], None] | None) -> None:
