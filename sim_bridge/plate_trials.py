@@ -17,7 +17,10 @@ back (the plate still outside twice the radius), so that the key positions must 
 mid-push. Disturbance ``k``
 is recovered when the plate's centre comes to rest (:data:`QUIET` s) within :data:`SUCCESS_RADIUS`
 of :data:`~sim_bridge.plate_pushing.CENTRE`, at most :data:`RECOVERY_TIME` after the end of its
-drag; a drag's recovery includes the nudge that interrupts it (both end when the plate rests there).
+drag. Each disturbance has its own recovery window (:class:`Recovery`), from the end of its drag to
+that rest or its :data:`RECOVERY_TIME`; a drag's window contains the nudge that interrupts it, so
+when the plate rests after the nudge both windows close at that rest, with one final distance (the
+plate's), and when it does not they close at their own deadlines.
 
 Re-timing (``--retiming``, issue 16): the controller re-times the rest of the motion whenever a new
 context moves a remaining key position (:class:`~kp_promp.skill.RetimingOptions`), as ``kp_controller``
@@ -37,7 +40,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -110,9 +113,16 @@ class PlateCamera:
 class Recovery:
     """One disturbance and how the plate ended (m, s).
 
-    ``during`` is what the skill was doing when it began, ``displaced`` how far it moved the plate and
-    ``key_shift`` how far the fused key position where the push begins (behind the plate) moved
-    meanwhile (x, y): with the context live it follows the plate.
+    ``during`` is what the skill was doing when it began, ``dragged_to`` the drag's target,
+    ``displaced`` how far it moved the plate and ``key_shift`` how far the fused key position where the
+    push begins (behind the plate) moved meanwhile (x, y): with the context live it follows the plate.
+    ``plate_after`` is where the plate was and ``end`` the sim time when the drag ended. Its recovery
+    window runs from ``end`` until the plate rests inside the radius or :data:`RECOVERY_TIME` (plus the
+    :data:`QUIET` that confirms a rest) has passed: ``final_distance`` is the plate's distance from the
+    centre when the window closed, ``recovery_time`` when (after ``end``) the plate last entered the
+    radius, if it was inside then, ``runs`` the runs of the skill so far; ``reason`` an error that ended
+    the session. A drag's window contains the nudge that follows it: if the plate rests after the nudge
+    within both windows, both close at that rest, with the same final distance.
     """
 
     kind: str
@@ -121,10 +131,16 @@ class Recovery:
     displaced: float
     key_shift: float
     plate_after: tuple[float, float]
-    final_distance: float
-    recovery_time: float | None
-    runs: int
+    end: float
+    final_distance: float = float("nan")
+    recovery_time: float | None = None
+    runs: int = 0
     reason: str = ""
+
+    @property
+    def deadline(self) -> float:
+        """Sim time (s) at which the recovery window closes unless the plate rests inside earlier."""
+        return self.end + RECOVERY_TIME + QUIET
 
     @property
     def recovered(self) -> bool:
@@ -202,9 +218,12 @@ class _Session:
         return float(np.linalg.norm(self.scene.plate_position() - CENTRE))
 
 
-def _window(session: _Session, until: Callable[[], bool], limit: float) -> tuple[float | None, str]:
-    """Run until ``until()`` or sim time ``limit``; (time the plate last entered the radius, error)."""
-    entered = None
+def _window(session: _Session, until: Callable[[], bool], limit: float,
+            entered: float | None = None) -> tuple[float | None, str]:
+    """Run until ``until()`` or sim time ``limit``; (time the plate last entered the radius, error).
+
+    ``entered`` is when it last entered before (None: outside), for a window that continues another.
+    """
     while session.scene.time < limit and not until():
         reason = session.step()
         if reason:
@@ -231,31 +250,30 @@ def _pushing_back(session: _Session) -> bool:
             and session.distance() > 2 * SUCCESS_RADIUS)
 
 
-@dataclass(frozen=True)
-class _Disturbed:
-    """What a disturbance did: see :class:`Recovery`; ``end`` is the drag's end (sim s)."""
-
-    kind: str
-    during: str
-    target: tuple[float, float]
-    displaced: float
-    key_shift: float
-    plate_after: tuple[float, float]
-    end: float
-    reason: str
-
-
-def _disturb(session: _Session, kind: str, target: NDArray) -> _Disturbed:
-    """Drag the plate towards ``target`` for :data:`DRAG_TIME`."""
+def _disturb(session: _Session, kind: str, target: NDArray) -> Recovery:
+    """Drag the plate towards ``target`` for :data:`DRAG_TIME`; the disturbance, its window still open."""
     scene = session.scene
     during, before, key_before = session.segment(), scene.plate_position(), session.push_start()
     end = scene.time + DRAG_TIME
     scene.drag(target, end)
     _, reason = _window(session, lambda: False, end)
     after = scene.plate_position()
-    return _Disturbed(kind, during, (float(target[0]), float(target[1])), float(np.linalg.norm(after - before)),
-                      float(np.linalg.norm(session.push_start() - key_before)), (float(after[0]), float(after[1])),
-                      end, reason)
+    return Recovery(kind, during, (float(target[0]), float(target[1])), float(np.linalg.norm(after - before)),
+                    float(np.linalg.norm(session.push_start() - key_before)), (float(after[0]), float(after[1])),
+                    end, reason=reason)
+
+
+def _recover(session: _Session, pending: Sequence[Recovery]) -> list[Recovery]:
+    """Run the recovery windows of ``pending`` (in the order of their ends) and close each with its outcome."""
+    resting = _resting_inside(session)
+    entered, reason = None, next((d.reason for d in pending if d.reason), "")
+    closed = []
+    for d in pending:
+        if not reason and not resting():
+            entered, reason = _window(session, resting, d.deadline, entered)
+        closed.append(replace(d, final_distance=session.distance(), runs=session.runs, reason=reason,
+                              recovery_time=None if entered is None else max(entered - d.end, 0.0)))
+    return closed
 
 
 @dataclass(frozen=True)
@@ -293,18 +311,13 @@ def run(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
         _window(session, _resting_inside(session), scene.time + WINDOW)
         pending = [_disturb(session, "drag", np.array([session.rng.uniform(*axis) for axis in DRAG_AREA]))]
         if len(recoveries) + 1 < disturbances and not pending[0].reason:
-            _window(session, lambda: _pushing_back(session), scene.time + WINDOW)
-            side = 1.0 if len(recoveries) % 4 == 0 else -1.0
-            pending.append(_disturb(session, "nudge", scene.plate_position() + [side * NUDGE, 0.0]))
-        reason = next((d.reason for d in pending if d.reason), "")
-        entered = None
-        if not reason:  # both end when the plate rests inside the radius
-            entered, reason = _window(session, _resting_inside(session), pending[0].end + WINDOW)
-        for d in pending:
-            recoveries.append(Recovery(d.kind, d.during, d.target, d.displaced, d.key_shift, d.plate_after,
-                                       session.distance(), None if entered is None else max(entered - d.end, 0.0),
-                                       session.runs, reason))
-        if reason:
+            _, reason = _window(session, lambda: _pushing_back(session), pending[0].deadline)
+            if not reason and _pushing_back(session):  # else the drag's window closed before any push back
+                side = 1.0 if len(recoveries) % 4 == 0 else -1.0
+                pending.append(_disturb(session, "nudge", scene.plate_position() + [side * NUDGE, 0.0]))
+            pending[0] = replace(pending[0], reason=reason)
+        recoveries.extend(_recover(session, pending))
+        if recoveries[-1].reason:
             break
     return Session(recoveries, session.peaks[0] / model.v_max, session.peaks[1] / model.a_max, session.durations,
                    session.retimings, scene.time)
