@@ -302,6 +302,38 @@ class FramedMixture:
         mixture = Mixture(self.mixture_weights, tuple(c.weights for c in self.components[BASE]))
         return mixture.responsibilities(given, np.concatenate(value))
 
+    def component_weights_at(self, context: ArrayLike | None, position: ArrayLike, t: float,
+                             poses: Mapping[str, Pose]) -> NDArray:
+        """Responsibilities (C,) for the context and the end effector's position at time ``t`` of the
+        motion (section III-B: the robot state and the task context explained by the component):
+
+            r_c  proportional to  pi_c N(s; mu_c[s], Sigma_c[s]) N(x_t; Phi(t) mu_c|s, Phi(t) Sigma_c|s Phi(t)^T)
+
+        with ``w | s`` of component c fused for the frame poses ``poses`` (eq. 5, 6). At ``t = 0``,
+        where ``Phi(0) w = y_1``, these are :meth:`component_weights` for the start ``x_0``; later in
+        the motion a component whose trajectory is elsewhere at ``t`` does not explain where the arm
+        is (the arm behind the plate in one sector is not on another sector's push).
+
+        Parameters
+        ----------
+        context : array_like (m,), optional
+            Required when the model has a context.
+        position : array_like (3,)
+            The end effector's position in the base frame.
+        t : float
+            Time on the basis, clipped to ``[0, duration]``.
+        poses : mapping of str to Pose
+            The frames' poses, as for :meth:`weight_distribution`.
+        """
+        x = finite_array(position, "position", shape=(3,))
+        phi = self.basis.expand(self.basis.rows_at(float(np.clip(t, 0.0, self.basis.duration)))[:1])[0]  # (3, W)
+        with np.errstate(divide="ignore"):  # a component of weight 0 stays at 0
+            log_r = np.log(self.component_weights(context))
+        for c in range(self.n_components):
+            weights = self.weight_distribution(poses, context, component=c)
+            log_r[c] += Gaussian(phi @ weights.mean, phi @ weights.covariance @ phi.T).log_pdf(x)
+        return np.exp(log_r - np.logaddexp.reduce(log_r))
+
     def _component(self, context: ArrayLike | None, component: int | None) -> int:
         if component is None:
             return int(np.argmax(self.component_weights(context)))

@@ -36,9 +36,12 @@ Task context and component (section III-B, eq. 5): ``start`` takes the context `
 a new object pose (the same :meth:`SkillController.replan`, in the call or on the worker),
 as both are conditioning inputs. The mixture component that runs is chosen at ``start``
 from its responsibilities for the measured start position and the context, and chosen
-again at every new context, from the same start position (the state the demonstrations'
-first key positions explain), with the hysteresis of
-:class:`kp_promp.frames.ComponentActivation`: it never flips back and forth within one run.
+again at every new context, for the end effector's position measured at the latest cycle
+where each component's trajectory (conditioned on the new context) is at the current phase
+(:meth:`~kp_promp.frames.FramedMixture.component_weights_at`; at phase 0 the same as at the
+start), with the hysteresis of :class:`kp_promp.frames.ComponentActivation`: it never flips
+back and forth within one run. Given the start position alone, a plate pushed past the
+centre mid-push handed the push to another sector's component, whose keys were 30 cm away.
 
 Online re-timing (an extension, :mod:`kp_promp.retiming`): when a new fusion moves a
 remaining key position by more than ``RetimingOptions.threshold`` from those the current
@@ -133,6 +136,8 @@ class SkillModel(Protocol):
     context_dim: int
 
     def component_weights(self, context=None, start=None) -> NDArray: ...
+
+    def component_weights_at(self, context, position, t: float, poses: Mapping[str, Pose]) -> NDArray: ...
 
     def weight_distribution(self, poses: Mapping[str, Pose], context=None, component=None) -> Gaussian: ...
 
@@ -361,6 +366,7 @@ class SkillController:
         context = self._checked_context(context)
         position, _, jacobian, _ = self.robot.kinematics(q, dq)
         self._start = (position, jacobian[:3] @ dq)
+        self._position = position  # the end effector's, measured at the latest cycle
         self._activation = ComponentActivation()
         self._conditioning = (context, self._activation.update(self.model.component_weights(context, position)))
         self._reset()
@@ -447,7 +453,8 @@ class SkillController:
     def set_context(self, context: ArrayLike, frame_poses: Mapping[str, Pose] | None = None) -> bool:
         """Condition the skill on a new task context ``s`` (eq. 5), mid-motion.
 
-        The component is chosen again for it (section III-B, with hysteresis) and the
+        The component is chosen again for it and the arm's latest measured position at the
+        current phase (section III-B, with hysteresis) and the
         fusion redone for ``frame_poses`` (default: the latest ones given; new ones are
         taken in the same fusion), as :meth:`set_frames` does for a pose:
         with a background worker it is submitted, else computed here, and the next cycle
@@ -463,7 +470,8 @@ class SkillController:
         if self._active is None:
             raise ValueError("set_context: not started")
         context = self._checked_context(context)
-        component = self._activation.update(self.model.component_weights(context, self._start[0]))
+        component = self._activation.update(self.model.component_weights_at(context, self._position, self.phase,
+                                                                            self._poses))
         self._conditioning = (context, component)
         return self.set_frames(self._poses if frame_poses is None else frame_poses)
 
@@ -620,6 +628,7 @@ class SkillController:
         retimed = self._adopt()
         active = self._active
         position, rotation, jacobian, bias = self.robot.kinematics(q, dq)
+        self._position = position
         twist = jacobian @ dq
         velocity, omega = twist[:3], twist[3:]
         rate = self._update_phase_rate(active, position, dt)

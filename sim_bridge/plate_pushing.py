@@ -9,14 +9,15 @@ with it.
 The skill (:func:`teaching_plan`) pushes the plate from where it is to :data:`CENTRE`, the middle
 of the robot's workspace on the table, along the plate-to-centre direction: from :data:`HOME` above
 the centre, above a point behind the plate, down behind it, push (the closed fingers' front along the
-push), retract up, back home. Above and behind the plate are stops (``insert_here`` twice), so that
-the descent and the push are straight rest-to-rest segments. The demonstrations
+push), retract up, back home. Above and behind the plate and the push's end are stops (``insert_here``
+twice), so that the descent and the push are straight rest-to-rest segments. The demonstrations
 (:data:`DEMO_SECTORS`) come in three sectors around the centre, one mixture component each
 (:data:`PLATE_COMPONENTS`, section III-B: the context chooses it): plates on the near side (pushed
-towards ``+y``, where the drags put them) and on either side in x (pushed towards ``-x`` or ``+x``,
-where a nudge across the push leaves them). Within a sector the push direction turns by at most
-about 70 degrees, which eq. 5 (linear in the context) follows; the three together cover the
-directions a plate in the disturbances' area needs. Scenarios ``plate1``.. are the demonstrations'
+towards ``+y``, where the drags put them), on either side in x (pushed towards ``-x`` or ``+x``,
+where a nudge across the push leaves them) and on the far side (pushed towards ``-y``, where a push
+that overshoots or a nudge sends them past the centre). Within a sector the push direction turns by
+at most about 80 degrees, which eq. 5 (linear in the context) follows; the four together cover the
+directions a plate around the centre needs. Scenarios ``plate1``.. are the demonstrations'
 plate positions, sector by sector. A disturbance (:meth:`PlatePushingScene.drag`) drags the plate
 elsewhere by a force on it, as a hand pulling it away; the sim node asks for one on
 ``sim/plate_pushing/drag`` (:mod:`sim_bridge.node`), for :data:`DRAG_DURATION` s.
@@ -42,7 +43,8 @@ from sim_bridge.teacher import HandTeacher, TeachingStyle, Waypoint, teach_in_sc
 
 __all__ = ["CENTRE", "CONTEXT_NAMES", "DEMO_SECTORS", "DRAG_DURATION", "HOME", "MAX_DRAG_REACH", "PLATE_COMPONENTS",
            "PLATE_HEIGHT", "PLATE_MASS", "PLATE_RADIUS", "PLATE_SCENARIO_NAMES", "PLATE_STYLE",
-           "PlatePushingScene", "PlateScenario", "add_plate", "make_plate_scenario", "teach", "teaching_plan"]
+           "PlatePushingScene", "PlateScenario", "add_plate", "hand_yaw", "make_plate_scenario", "teach",
+           "teaching_plan"]
 
 PLATE_RADIUS = 0.100
 PLATE_HEIGHT = 0.015
@@ -95,17 +97,35 @@ def push_direction(plate: NDArray) -> NDArray:
     return offset / max(float(np.linalg.norm(offset)), 1e-9)
 
 
+def hand_yaw(direction: NDArray) -> float:
+    """The hand's yaw (rad) for a push along ``direction`` (2,, unit): the fingers' front along the push.
+
+    The closed fingers are symmetric under a half turn about the hand's axis, so a push towards -y
+    (within 60 degrees of it: the far side's plates) is done with the hand turned by 180 degrees,
+    near its home yaw (+90 degrees) instead of 180 degrees from it (joint 7 at its limit). Every other
+    push keeps the push direction's own yaw, so that within each sector of :data:`DEMO_SECTORS` the
+    yaw turns continuously with the plate (the pushes towards -x and +x 40-105 degrees from home).
+    """
+    yaw = float(np.arctan2(direction[1], direction[0]))
+    return yaw + np.pi if direction[1] < -0.5 else yaw
+
+
 def teaching_plan(plate: NDArray) -> list[Waypoint]:
     """Waypoints after the start pose (:data:`HOME`) for a plate at ``plate`` (2,): above behind it,
-    behind it (both stops), pushed to the centre, retracted up, back at :data:`HOME`."""
+    behind it, pushed to the centre (the three stops), retracted up, back at :data:`HOME`.
+
+    The push is a straight rest-to-rest segment at the push height: passed through on the way up to
+    the retract, the push's end made the (C2) reference dip 2 cm below the table between the key behind
+    the plate and it (in every push), the fingers pressed on the table and fell behind.
+    """
     plate = np.asarray(plate, dtype=float)
     direction = push_direction(plate)
-    orientation = _top_down(float(np.arctan2(direction[1], direction[0])))  # the fingers' front along the push
+    orientation = _top_down(hand_yaw(direction))
     behind = np.array([*(plate - direction * (PLATE_RADIUS + _FINGER_FRONT + 0.03)), _PUSH_HEIGHT])
     pushed = np.array([*(np.asarray(CENTRE) - direction * (PLATE_RADIUS + _FINGER_FRONT)), _PUSH_HEIGHT])
     return [Waypoint("above_behind", Pose(behind + [0, 0, _ABOVE], orientation), stop=True),
             Waypoint("behind", Pose(behind, orientation), stop=True),
-            Waypoint("pushed", Pose(pushed, orientation)),
+            Waypoint("pushed", Pose(pushed, orientation), stop=True),
             Waypoint("retract", Pose(pushed + [0, 0, _ABOVE], orientation)),
             Waypoint("home", HOME)]
 
@@ -132,11 +152,17 @@ def _polar(distance: float, degrees: float) -> tuple[float, float]:
 #: at three angles, tilted towards the near side (where the plates come from); the fingers start 14 cm
 #: behind the plate, up to 0.79 m out from the base for the far side. Not (0.11 m, 15 degrees): there
 #: the hand turns 105 degrees from home, joint 7 near its limit, and the push missed the centre by 4 cm.
+#: The far side (pushed towards -y, the hand turned by 180 degrees: :func:`hand_yaw`): 4, 6.5 and 9 cm
+#: from the centre at 50, 90 and 130 degrees, where a push that overshoots or a nudge across it sends
+#: the plate past the centre (without them the model extrapolated the other sectors there and pushed a
+#: plate 11 cm past the centre away from it). Not farther: behind a plate 12-13 cm off the hand came
+#: down on the near wall of the drill's box T2 (y = 0.272, 8 cm high) and stayed 3-7 cm up.
 DEMO_SECTORS: dict[str, tuple[tuple[float, float], ...]] = {
     "near": ((0.50, -0.12), (0.55, -0.13), (0.60, -0.12), (0.50, -0.20), (0.55, -0.21), (0.60, -0.20),
              (0.52, -0.16), (0.58, -0.17), (0.53, -0.06), (0.57, -0.06), (0.55, -0.08), (0.55, -0.04)),
     "far_x": tuple(_polar(r, a) for r in (0.05, 0.08, 0.11) for a in (-50.0, -15.0, 15.0) if (r, a) != (0.11, 15.0)),
     "near_x": tuple(_polar(r, a) for r in (0.05, 0.08, 0.11) for a in (230.0, 195.0, 165.0)),
+    "far": tuple(_polar(r, a) for r in (0.04, 0.065, 0.09) for a in (50.0, 90.0, 130.0)),
 }
 #: Mixture components of the plate-pushing model: one per sector of :data:`DEMO_SECTORS`.
 PLATE_COMPONENTS = len(DEMO_SECTORS)

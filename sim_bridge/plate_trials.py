@@ -79,13 +79,14 @@ PUSHED_KEY = 5
 
 def learn_plate_model(folder: str | Path | None = None) -> KPModel:
     """The skill learned from the demonstrations: base frame, context (plate x, y), one component per
-    sector of :data:`~sim_bridge.plate_pushing.DEMO_SECTORS` (:data:`~sim_bridge.plate_pushing.PLATE_COMPONENTS`)."""
+    sector of :data:`~sim_bridge.plate_pushing.DEMO_SECTORS` (:data:`~sim_bridge.plate_pushing.PLATE_COMPONENTS`;
+    at most one per demonstration, for a folder of fewer, as the tests' small demos teach)."""
     if folder is None:
         folder = Path(__file__).resolve().parents[1] / "kp_promp" / "data" / "plate_pushing"
     paths = sorted(Path(folder).glob("*.json"))
     if not paths:
         raise ValueError(f"{folder}: no demonstration files (*.json)")
-    return learn(load_demonstrations(paths), V_MAX, A_MAX, components=PLATE_COMPONENTS)
+    return learn(load_demonstrations(paths), V_MAX, A_MAX, components=min(PLATE_COMPONENTS, len(paths)))
 
 
 class PlateCamera:

@@ -49,30 +49,59 @@ def test_the_plate_slides_under_a_drag_and_rests_without_one():
 def test_demonstrations_carry_the_plate_as_context_and_the_keys_follow_it(model):
     folder = Path(__file__).parents[1] / "kp_promp" / "data" / "plate_pushing"
     demos = load_demonstrations(sorted(folder.glob("*.json")))
-    assert len(demos) == sum(len(plates) for plates in DEMO_SECTORS.values()) == 29
+    assert len(demos) == sum(len(plates) for plates in DEMO_SECTORS.values()) == 38
     for demo in demos:
         assert demo.frames == {} and demo.context.shape == (2,)
         behind = demo.key_positions[3]
         assert np.linalg.norm(behind[:2] - demo.context) == pytest.approx(PLATE_RADIUS + 0.042, abs=0.01)
-    assert model.context_dim == 2 and model.n_components == PLATE_COMPONENTS == 3
+    assert model.context_dim == 2 and model.n_components == PLATE_COMPONENTS == 4
     # each sector's plates are explained by a component of their own (section III-B): the context chooses it
     chosen = {name: {int(np.argmax(model.component_weights(np.array(xy)))) for xy in plates}
               for name, plates in DEMO_SECTORS.items()}
-    assert all(len(c) == 1 for c in chosen.values()) and len(set.union(*chosen.values())) == 3, chosen
+    assert all(len(c) == 1 for c in chosen.values()) and len(set.union(*chosen.values())) == 4, chosen
     near, far = np.array([0.52, -0.13]), np.array([0.58, -0.20])
     keys = {tuple(s): np.array([k["position"] for k in model.predict({}, s)["key_positions"]]) for s in (near, far)}
     shift = keys[tuple(far)][3, :2] - keys[tuple(near)][3, :2]  # the key behind the plate
     planned = teaching_plan(far)[1].pose.position[:2] - teaching_plan(near)[1].pose.position[:2]
     assert np.linalg.norm(shift - planned) < 0.3 * np.linalg.norm(planned), (shift, planned)
-    # whatever the context, also off to the sides in x where no push towards +y helps, the push goes from
-    # behind the plate to where it leaves the plate at the centre
-    for s in (near, far, np.array([0.63, -0.03]), np.array([0.47, -0.03]), np.array([0.61, -0.08])):
+    # whatever the context, also off to the sides in x where no push towards +y helps and past the centre
+    # (towards -y), the push goes from behind the plate to where it leaves the plate at the centre
+    for s in (near, far, np.array([0.63, -0.03]), np.array([0.47, -0.03]), np.array([0.61, -0.08]),
+              np.array([0.55, 0.07]), np.array([0.50, 0.05])):
         predicted = np.array([k["position"] for k in model.predict({}, s)["key_positions"]])
         push = predicted[5, :2] - predicted[3, :2]
         towards = (CENTRE - s) / np.linalg.norm(CENTRE - s)
         assert np.degrees(np.arccos(push @ towards / np.linalg.norm(push))) < 15.0, (s, push)
         plate_end = predicted[5, :2] + push / np.linalg.norm(push) * (PLATE_RADIUS + 0.012)
         assert np.linalg.norm(plate_end - CENTRE) < 0.015, (s, plate_end)
+
+
+def test_the_push_stays_at_its_height_from_behind_the_plate_to_its_end(model):
+    """A stop at the push's end: passed through on the way up to the retract, it made the reference dip
+    2 cm below the table between the key behind the plate and it (the fingers pressed on the table)."""
+    knots = np.concatenate([[0.0], np.cumsum(model.timing.durations)])
+    t = np.linspace(knots[4], knots[5], 200)  # the push: from the key behind the plate to the push's end
+    for s in ((0.52, -0.13), (0.63, -0.03), (0.47, -0.03), (0.55, 0.07)):
+        height = model.trajectory_distribution(t, {}, np.array(s))[0][:, 2]
+        keys = np.array([k["position"][2] for k in model.predict({}, s)["key_positions"]])[[4, 5]]
+        # between the two keys' heights (the fingertips 9 mm below the TCP, 3-8 mm above the table)
+        assert keys.min() - 5e-4 < height.min() and height.max() < keys.max() + 5e-4, (s, height.min(), keys)
+
+
+def test_mid_push_the_component_is_the_one_whose_push_the_arm_is_on(model):
+    """Section III-B with the robot state at the current phase: a plate pushed past the centre mid-push
+    makes another sector's component the more responsible for the context and the start, but the arm,
+    behind the plate on the active component's push, is explained by that one only."""
+    knots = np.concatenate([[0.0], np.cumsum(model.timing.durations)])
+    home = np.array([k["position"] for k in model.predict({}, CENTRE)["key_positions"]])[0]
+    before, after = np.array([0.60, -0.01]), np.array([0.54, 0.012])  # pushed towards -x, 1 cm past the centre
+    active = int(np.argmax(model.component_weights(before, home)))
+    assert int(np.argmax(model.component_weights(after, home))) != active  # what the start alone would switch to
+    np.testing.assert_allclose(model.component_weights_at(after, home, 0.0, {}), model.component_weights(after, home),
+                               rtol=1e-9, atol=1e-12)  # at phase 0 the start's responsibilities
+    t = 0.5 * (knots[4] + knots[5])  # mid-push
+    arm = model.trajectory_distribution(t, {}, before, component=active)[0][0]
+    assert model.component_weights_at(after, arm, t, {})[active] > 0.99
 
 
 def test_the_repeating_skill_recovers_a_drag_and_a_nudge_mid_push_with_the_live_context(model):

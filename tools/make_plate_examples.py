@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate the bundled plate-pushing demonstrations ``kp_promp/data/plate_pushing/demo_00N.json``.
 
-One demonstration for each plate position ``plate1``.. of :mod:`sim_bridge.plate_pushing` (29: three
+One demonstration for each plate position ``plate1``.. of :mod:`sim_bridge.plate_pushing` (38: four
 sectors around the centre, :data:`~sim_bridge.plate_pushing.DEMO_SECTORS`), taught by the scripted
 teacher through the MuJoCo physics without ROS (:func:`sim_bridge.plate_pushing.teach`), seeded by
 its index (so ``--jobs`` changes nothing but the time); each stores the plate's x, y as its context.
