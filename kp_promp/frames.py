@@ -302,17 +302,17 @@ class FramedMixture:
         mixture = Mixture(self.mixture_weights, tuple(c.weights for c in self.components[BASE]))
         return mixture.responsibilities(given, np.concatenate(value))
 
-    def component_weights_at(self, context: ArrayLike | None, position: ArrayLike, t: float,
-                             poses: Mapping[str, Pose]) -> NDArray:
+    def component_weights_at(self, context: ArrayLike | None, position: ArrayLike, t: float) -> NDArray:
         """Responsibilities (C,) for the context and the end effector's position at time ``t`` of the
         motion (section III-B: the robot state and the task context explained by the component):
 
-            r_c  proportional to  pi_c N(s; mu_c[s], Sigma_c[s]) N(x_t; Phi(t) mu_c|s, Phi(t) Sigma_c|s Phi(t)^T)
+            r_c  proportional to  pi_c N((x_t, s); (Phi(t) mu_c[w], mu_c[s]), A Sigma_c A^T),  A = diag(Phi(t), I)
 
-        with ``w | s`` of component c fused for the frame poses ``poses`` (eq. 5, 6). At ``t = 0``,
-        where ``Phi(0) w = y_1``, these are :meth:`component_weights` for the start ``x_0``; later in
-        the motion a component whose trajectory is elsewhere at ``t`` does not explain where the arm
-        is (the arm behind the plate in one sector is not on another sector's push).
+        with the base frame's Gaussian over the weights and the context, as :meth:`component_weights`
+        has it for the start. At ``t = 0``, where ``Phi(0) w = y_1``, these are
+        :meth:`component_weights` for the start ``x_0``; later in the motion a component whose
+        trajectory is elsewhere at ``t`` does not explain where the arm is (the arm behind the plate
+        in one sector is not on another sector's push).
 
         Parameters
         ----------
@@ -322,17 +322,14 @@ class FramedMixture:
             The end effector's position in the base frame.
         t : float
             Time on the basis, clipped to ``[0, duration]``.
-        poses : mapping of str to Pose
-            The frames' poses, as for :meth:`weight_distribution`.
         """
+        s = self._check_context(context)
         x = finite_array(position, "position", shape=(3,))
         phi = self.basis.expand(self.basis.rows_at(float(np.clip(t, 0.0, self.basis.duration)))[:1])[0]  # (3, W)
-        with np.errstate(divide="ignore"):  # a component of weight 0 stays at 0
-            log_r = np.log(self.component_weights(context))
-        for c in range(self.n_components):
-            weights = self.weight_distribution(poses, context, component=c)
-            log_r[c] += Gaussian(phi @ weights.mean, phi @ weights.covariance @ phi.T).log_pdf(x)
-        return np.exp(log_r - np.logaddexp.reduce(log_r))
+        a = np.zeros((3 + self.context_dim, phi.shape[1] + self.context_dim))
+        a[:3, :phi.shape[1]], a[3:, phi.shape[1]:] = phi, np.eye(self.context_dim)
+        mapped = tuple(Gaussian(a @ c.weights.mean, a @ c.weights.covariance @ a.T) for c in self.components[BASE])
+        return Mixture(self.mixture_weights, mapped).responsibilities(np.arange(a.shape[0]), np.concatenate([x, s]))
 
     def _component(self, context: ArrayLike | None, component: int | None) -> int:
         if component is None:

@@ -137,7 +137,7 @@ class SkillModel(Protocol):
 
     def component_weights(self, context=None, start=None) -> NDArray: ...
 
-    def component_weights_at(self, context, position, t: float, poses: Mapping[str, Pose]) -> NDArray: ...
+    def component_weights_at(self, context, position, t: float) -> NDArray: ...
 
     def weight_distribution(self, poses: Mapping[str, Pose], context=None, component=None) -> Gaussian: ...
 
@@ -470,8 +470,7 @@ class SkillController:
         if self._active is None:
             raise ValueError("set_context: not started")
         context = self._checked_context(context)
-        component = self._activation.update(self.model.component_weights_at(context, self._position, self.phase,
-                                                                            self._poses))
+        component = self._activation.update(self.model.component_weights_at(context, self._position, self.phase))
         self._conditioning = (context, component)
         return self.set_frames(self._poses if frame_poses is None else frame_poses)
 

@@ -97,11 +97,11 @@ def test_mid_push_the_component_is_the_one_whose_push_the_arm_is_on(model):
     before, after = np.array([0.60, -0.01]), np.array([0.54, 0.012])  # pushed towards -x, 1 cm past the centre
     active = int(np.argmax(model.component_weights(before, home)))
     assert int(np.argmax(model.component_weights(after, home))) != active  # what the start alone would switch to
-    np.testing.assert_allclose(model.component_weights_at(after, home, 0.0, {}), model.component_weights(after, home),
+    np.testing.assert_allclose(model.component_weights_at(after, home, 0.0), model.component_weights(after, home),
                                rtol=1e-9, atol=1e-12)  # at phase 0 the start's responsibilities
     t = 0.5 * (knots[4] + knots[5])  # mid-push
     arm = model.trajectory_distribution(t, {}, before, component=active)[0][0]
-    assert model.component_weights_at(after, arm, t, {})[active] > 0.99
+    assert model.component_weights_at(after, arm, t)[active] > 0.99
 
 
 def test_the_repeating_skill_recovers_a_drag_and_a_nudge_mid_push_with_the_live_context(model):
