@@ -11,7 +11,7 @@ of the robot's workspace on the table, along the plate-to-centre direction: from
 the centre, above a point behind the plate, down behind it, push (the closed fingers' front along the
 push), retract up, back home. Above and behind the plate and the push's end are stops (``insert_here``
 twice), so that the descent and the push are straight rest-to-rest segments. The demonstrations
-(:data:`DEMO_SECTORS`) come in three sectors around the centre, one mixture component each
+(:data:`DEMO_SECTORS`) come in four sectors around the centre, one mixture component each
 (:data:`PLATE_COMPONENTS`, section III-B: the context chooses it): plates on the near side (pushed
 towards ``+y``, where the drags put them), on either side in x (pushed towards ``-x`` or ``+x``,
 where a nudge across the push leaves them) and on the far side (pushed towards ``-y``, where a push
