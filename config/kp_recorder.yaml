@@ -18,6 +18,11 @@ kp_recorder:
     frame_timeout: 1.0
     # m (0 < w <= 0.08): finger width below which the gripper counts as closed
     gripper_open_width: 0.075
+    # m (>= 0): an insert_here at most this far from the previous key position (and turned from it by at most
+    # stop_angle) repeats that pose: a stop; 0: only the same pose
+    stop_distance: 0.002
+    # rad (>= 0): see stop_distance
+    stop_angle: 0.02
     # prefix of the joint and link names: panda or fr3 (franka_ros2's FR3) (read-only)
     joint_prefix: panda
     # the robot's URDF; empty: the robot_description topic when one is published, else the bundled Panda (read-only)

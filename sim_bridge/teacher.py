@@ -134,9 +134,9 @@ class Waypoint:
 
     ``stop``: the person says "insert here" twice without moving, so the two key positions are
     identical and the skill rests there (a stop, :mod:`kp_promp.timing`). In-process
-    (:func:`teach_in_scene`) both events read the same state; through the recorder two calls can
-    read two joint states micrometres apart, more than the timing's stop tolerance (1e-6 m), and
-    then make no stop.
+    (:func:`teach_in_scene`) both events read the same state; through the recorder the two calls
+    read two joint states micrometres apart, and the recorder stores the first pose again (its
+    ``stop_distance``, :mod:`kp_promp.ros.recorder`).
     """
 
     name: str

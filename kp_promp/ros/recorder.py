@@ -34,12 +34,19 @@ sub ``joint_states``   sensor_msgs/JointState; ``<object>/pose`` geometry_msgs/P
 
 Parameters: :data:`PARAMETER_SPECS` (``demo_dir``, ``file_prefix``, ``frames`` and ``context`` are read-only:
 the folder's lock, journal and numbering and the subscriptions are set up at start-up; the
-timeouts and ``gripper_open_width`` are read at each call, so a change takes effect at once).
+timeouts, ``gripper_open_width``, ``stop_distance`` and ``stop_angle`` are read at each call, so a change takes
+effect at once).
 
 Decisions
 ---------
 * The gripper state of a key position is ``closed`` when the finger width is below
   ``gripper_open_width`` (a grasped drill keeps the fingers apart, but not fully open).
+* A stop: the person says "insert here" twice without moving, so that the skill rests there
+  (identical consecutive key positions, :mod:`kp_promp.timing`). No two joint states of a real (or
+  simulated) arm held by a hand are identical, so an ``insert_here`` whose pose is within
+  ``stop_distance`` (2 mm) and ``stop_angle`` (0.02 rad) of the previous key position stores that
+  pose again (its own gripper state and stamp), and its message says so. Taught keys closer than
+  that are not distinct anyway: the learner's prior on a key position is 5 mm.
 * The task frames' poses of a demonstration are those at the last key position before the
   gripper first closes: after that the object moves with the hand.
 * The task context (``context``, e.g. ``["plate.x", "plate.y"]``: components of object poses,
@@ -87,6 +94,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from kp_promp import quaternion as quat
 from kp_promp.context import context_objects, context_problem, context_values
 from kp_promp.demonstration import Demonstration, KeyPose, pose_from_document
 from kp_promp.documents import atomic_write_json, read_json, remove_temporaries
@@ -139,6 +147,10 @@ PARAMETER_SPECS: dict[str, Spec] = {
     "frame_timeout": Spec(1.0, "s: insert_here needs task frame poses at most this old", low=0.0, low_open=True),
     "gripper_open_width": Spec(0.075, "m: finger width below which the gripper counts as closed",
                                low=0.0, high=0.08, low_open=True, constraints="the Panda opens 0.08 m"),
+    "stop_distance": Spec(0.002, "m: an insert_here at most this far from the previous key position (and turned "
+                                 "from it by at most stop_angle) repeats that pose: a stop; 0: only the same pose",
+                          low=0.0),
+    "stop_angle": Spec(0.02, "rad: see stop_distance", low=0.0),
     **DESCRIPTION_SPECS,
 }
 #: ``name -> (default, description)``, as test_nodes reads it.
@@ -298,8 +310,8 @@ class RecorderNode(Node):
         position, rotation = robot.forward_kinematics(state.q)
         gripper = "closed" if state.finger_width < self.get_parameter("gripper_open_width").value else "open"
         stamp = self.get_clock().now().nanoseconds * 1e-9 - self._demo_start
-        key = KeyPose(Pose.from_rotation(position, rotation), gripper, stamp)
-        self._demo["keys"].append(key)
+        pose, stop = self._key_pose(Pose.from_rotation(position, rotation))
+        self._demo["keys"].append(KeyPose(pose, gripper, stamp))
         if frames is not None:
             self._demo["frames"] = frames
         if self._demo["start_joint_positions"] is None:
@@ -308,8 +320,22 @@ class RecorderNode(Node):
             self._demo["context"] = context
         self._journal()
         self._publish_keys()
-        p = np.round(position, 4).tolist()
-        return f"key position {len(self._demo['keys'])} at {p} m, gripper {gripper}", provenance
+        p = np.round(pose.position, 4).tolist()
+        count = len(self._demo["keys"])
+        said = f"key position {count} at {p} m, gripper {gripper}"
+        return (f"{said}: a stop (the pose of key position {count - 1} again)" if stop else said), provenance
+
+    def _key_pose(self, pose: Pose) -> tuple[Pose, bool]:
+        """The pose to store for a key position at ``pose``, and whether it is a stop: the previous key's
+        pose when ``pose`` is within ``stop_distance`` and ``stop_angle`` of it."""
+        if not self._demo["keys"]:
+            return pose, False
+        previous = self._demo["keys"][-1].pose
+        distance = float(np.linalg.norm(pose.position - previous.position))
+        angle = float(np.linalg.norm(quat.relative_rotvec(previous.orientation, pose.orientation)))
+        if distance <= self.get_parameter("stop_distance").value and angle <= self.get_parameter("stop_angle").value:
+            return previous, True
+        return pose, False
 
     def _finish(self) -> str:
         if self._demo is None:
