@@ -8,7 +8,17 @@ publishes the hand's wrench on ``sim/hand_wrench`` (frame ``panda_link0``) from
 ``finish_demo`` and the gripper service when the teacher says so. Calls are made one at a
 time, in order; a service that is missing for ``service_timeout`` s or answers
 ``success = false`` ends the session with exit code 1 and the reason in the log; exit code 0
-when every demonstration was taught, 2 on a bad parameter.
+when every demonstration was taught, 2 on a bad parameter (an unknown scenario among them).
+
+Tasks. A scenario may be of any task of the sim (:mod:`sim_bridge.tasks`: the drill's, ``peg*``,
+``plate*``); the task's teaching script (:data:`~sim_bridge.tasks.TEACHING_SCRIPTS`) gives the plan
+and the style, the same as the in-process teachers' (``tools/make_peg_examples.py``,
+``tools/make_plate_examples.py``), so demonstration k with ``seed`` s aims at the key positions the
+in-process teacher with seed ``s + k`` aims at (in the task's style; its speeds and waits may differ:
+they draw the same random numbers). What a file holds is the recorder's choice:
+``frames`` (the drill: ``drill``; peg-in-hole and plate pushing: ``['']``, none) and ``context``
+(plate pushing: ``[plate.x, plate.y]``). A taught stop (``insert_here`` twice without moving, above
+the hole and at the plate) is a stop in the file through the recorder's ``stop_distance``.
 
 Starting. A recorder started at the same time may not have received a joint state yet; it then
 refuses ``start_demo`` with that reason. The teacher calls ``start_demo`` again (every
@@ -36,11 +46,15 @@ Parameters (:data:`PARAMETER_SPECS`, each with its range in its descriptor): ``s
 same on both sides), ``update_rate`` (Hz), ``recorder`` (namespace of the recorder's services),
 ``gripper_service``, ``sim_node`` (name of the sim node), ``reset_sim`` (bool),
 ``service_timeout`` (s), and ``style.<field>`` for every field of
-:class:`~sim_bridge.teacher.TeachingStyle`. ``scenarios`` and the three names are read-only
-(the session and its clients are set up at start-up); the others may be changed at run time:
-``update_rate`` and ``service_timeout`` act at once, the seeds, ``reset_sim`` and the style from
-the next demonstration. Every change is checked (a style as a whole, as
-:class:`~sim_bridge.teacher.TeachingStyle` checks it) and refused with the reason.
+:class:`~sim_bridge.teacher.TeachingStyle`: their defaults are the drill's teacher's; a task with a
+style of its own (the experts of peg-in-hole and plate pushing) is taught in that style, with every
+``style.*`` parameter whose value is not the drill's default put in (``style.speed:=0.2`` makes
+every task's teacher faster; at its default 0.12 the peg's expert keeps 0.10). ``scenarios`` and
+the three names are read-only (the session and its clients are set up at start-up); the others may
+be changed at run time: ``update_rate`` and ``service_timeout`` act at once, the seeds,
+``reset_sim`` and the style from the next demonstration. Every change is checked (the style of
+each task of the session as a whole, as :class:`~sim_bridge.teacher.TeachingStyle` checks it) and
+refused with the reason.
 """
 
 from __future__ import annotations
@@ -64,10 +78,10 @@ from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, PandaModel
 from kp_promp.ros.parameters import Spec, declare_parameters
-from sim_bridge.scenarios import make_scenario
-from sim_bridge.teacher import HandTeacher, TeachingStyle, teaching_plan
+from sim_bridge.tasks import make_task_scenario, teaching_script
+from sim_bridge.teacher import HandTeacher, TeachingStyle
 
-__all__ = ["PARAMETER_SPECS", "START_RETRY_PERIOD", "TeacherNode", "run"]
+__all__ = ["PARAMETER_SPECS", "START_RETRY_PERIOD", "TeacherNode", "run", "task_style"]
 
 _QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: s (wall) between calls of start_demo while the recorder has no joint state yet.
@@ -81,7 +95,7 @@ def _scenarios_problem(names: list[str]) -> str | None:
         return "name at least one scenario"
     for name in names:
         try:
-            make_scenario(name)
+            teaching_script(name)
         except ValueError as error:
             return str(error)
     return None
@@ -143,10 +157,17 @@ def _style_value(value: object) -> object:
     return value if isinstance(value, (bool, int, float, str)) else tuple(float(v) for v in value)
 
 
+def task_style(style: TeachingStyle, values: dict[str, object]) -> TeachingStyle:
+    """A task's ``style`` with each of ``values`` (field -> value, from the ``style.*`` parameters) that is not
+    the drill's default (:class:`~sim_bridge.teacher.TeachingStyle`'s) put in; ValueError if that is no style."""
+    defaults = asdict(TeachingStyle())
+    return replace(style, **{name: value for name, value in values.items() if value != defaults[name]})
+
+
 #: The parameters (docs/design.md, sim_teacher; there is no YAML).
 PARAMETER_SPECS: dict[str, Spec] = {
-    "scenarios": Spec(["demo1"], "scenario presets to teach, one demonstration each", read_only=True,
-                      check=_scenarios_problem),
+    "scenarios": Spec(["demo1"], "scenario presets to teach (of any task: drill, peg*, plate*), one demonstration "
+                                 "each", read_only=True, check=_scenarios_problem),
     "seed": Spec(0, "seed of the teaching style; demonstration k uses seed + k", low=0),
     "scenario_seed": Spec(0, "the sim's seed (its random layout and camera noise), set with the scenario", low=0),
     "update_rate": Spec(200.0, "Hz (sim time) at which the hand's wrench is updated", low=0.0, low_open=True,
@@ -174,8 +195,10 @@ class TeacherNode(Node):
     def __init__(self):
         super().__init__("sim_teacher")
         declare_parameters(self, PARAMETER_SPECS, on_set=self._check_style)
-        self.style = self._style()
         self.scenarios = list(self.get_parameter("scenarios").value)
+        problem = self._check_style({})
+        if problem is not None:
+            raise ValueError(problem)
         self.model = PandaModel()
         self._wrench_pub = self.create_publisher(WrenchStamped, "sim/hand_wrench", _QOS)
         self._state_topic = self.create_subscription(JointState, "joint_states", self._on_state, _QOS).topic_name
@@ -204,18 +227,21 @@ class TeacherNode(Node):
         self.create_timer(0.01, self._service_calls)
         self._next_demo()
 
-    def _style(self, changes: dict | None = None) -> TeachingStyle:
-        """The style the parameters give (with ``changes`` applied); ValueError if it is not one."""
-        style = TeachingStyle(**{item.name: _style_value(self.get_parameter(f"style.{item.name}").value)
-                                 for item in fields(TeachingStyle)})
-        updates = {name.removeprefix("style."): _style_value(value)
-                   for name, value in (changes or {}).items() if name.startswith("style.")}
-        return replace(style, **updates) if updates else style
+    def _style(self, style: TeachingStyle, changes: dict | None = None) -> TeachingStyle:
+        """The style of a task taught in ``style`` as the parameters (``changes`` applied) give it
+        (:func:`task_style`); ValueError if that is not a style."""
+        values = {item.name: _style_value(self.get_parameter(f"style.{item.name}").value)
+                  for item in fields(TeachingStyle)}
+        values.update({name.removeprefix("style."): _style_value(value)
+                       for name, value in (changes or {}).items() if name.startswith("style.")})
+        return task_style(style, values)
 
     def _check_style(self, changes: dict) -> str | None:
-        """Refuse a change that leaves no valid TeachingStyle (e.g. dwell low above high)."""
+        """Refuse a change that leaves no valid TeachingStyle for a task of the session (e.g. dwell low above
+        high)."""
         try:
-            self._style(changes)
+            for name in dict.fromkeys(self.scenarios):
+                self._style(teaching_script(name).style, changes)
         except ValueError as error:
             return str(error)
         return None
@@ -243,10 +269,12 @@ class TeacherNode(Node):
         self._calls.append(("start_demo", Trigger.Request()))
 
     def _start_teacher(self) -> None:
-        scenario = make_scenario(self.scenarios[self._demo], self.get_parameter("scenario_seed").value)
+        name = self.scenarios[self._demo]
+        script = teaching_script(name)
+        scenario = make_task_scenario(name, self.get_parameter("scenario_seed").value)
         seed = self.get_parameter("seed").value + self._demo
-        self.style = self._style()  # as the parameters are now
-        self._teacher = HandTeacher(teaching_plan(scenario), self.style, seed=seed, model=self.model)
+        style = self._style(script.style)  # as the parameters are now
+        self._teacher = HandTeacher(script.plan(scenario), style, seed=seed, model=self.model)
         self._next_update, self._wrench = 0.0, None
 
     def _on_state(self, message: JointState) -> None:
