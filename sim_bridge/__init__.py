@@ -5,7 +5,8 @@
 :mod:`sim_bridge.scenarios` the scene's constants (drill frame, grasp, boxes, presets).
 Other tasks add a module each: :mod:`sim_bridge.peg_in_hole` (scene, presets, teaching) with
 :mod:`sim_bridge.peg_trials` (shoved reproductions); :mod:`sim_bridge.tasks` maps a scenario
-name to its task's scene.
+name to its task's scene and teaching script (what the ``sim_teacher`` node,
+:mod:`sim_bridge.teacher_node`, shows in it).
 """
 
 import os
