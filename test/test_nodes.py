@@ -135,15 +135,15 @@ def test_recorder_makes_a_stop_of_an_insert_here_without_moving(ros, launch, tmp
     publisher = Publisher(ros)
     publisher.wait_for_subscriber()
     wait_for_recorder(ros)
-    nudge = np.array([1.0, 0, 0, 0, 0, 0, 0])  # joint 1: the TCP, 0.3-0.5 m from its axis, turns about it
-    # the held hand (1e-3 rad: 0.5 mm, 1e-3 rad; the fingers close meanwhile), then a move (0.02 rad: 1 cm)
-    teach(ros, publisher, [CONFIGURATIONS[0], CONFIGURATIONS[0] + 1e-3 * nudge, CONFIGURATIONS[0] + 0.02 * nudge],
+    nudge = np.array([1.0, 0, 0, 0, 0, 0, 0])  # joint 1: the TCP, 0.3 m from its axis, turns about it
+    # the held hand (1e-3 rad: 0.3 mm, 1e-3 rad; the fingers close meanwhile), then a move (0.05 rad: 15 mm)
+    teach(ros, publisher, [CONFIGURATIONS[0], CONFIGURATIONS[0] + 1e-3 * nudge, CONFIGURATIONS[0] + 0.05 * nudge],
           [0.04, 0.025, 0.025])
     demo = Demonstration.load(tmp_path / "demo_001.json")
     poses = [k.pose.as_list() for k in demo.key_poses]
     assert poses[1] == poses[0] and poses[2] != poses[1]
     assert demo.gripper == ("open", "closed", "closed"), "a stop keeps its own gripper state"
-    moved = PandaModel().forward_kinematics(CONFIGURATIONS[0] + 0.02 * nudge)[0]
+    moved = PandaModel().forward_kinematics(CONFIGURATIONS[0] + 0.05 * nudge)[0]
     np.testing.assert_allclose(demo.key_positions[2], moved, atol=1e-9)
     inserts = [e["message"] for e in events if e["event"] == "insert_here"]
     assert "a stop (the pose of key position 1 again)" in inserts[1] and "stop" not in inserts[2]
