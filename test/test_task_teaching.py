@@ -9,7 +9,6 @@ sim have names of their own, so that no endpoint of the other test's processes l
 discovery can answer the teacher.
 """
 
-import json
 import subprocess
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -18,11 +17,11 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseArray
 from ros_testing import VENV_BIN
-from std_msgs.msg import String
+from test_recorder_command import Events
 
 from kp_promp import quaternion as quat
 from kp_promp.demonstration import Demonstration
-from kp_promp.ros.common import LATCHED, RELIABLE
+from kp_promp.ros.common import LATCHED
 from sim_bridge.peg_in_hole import PEG_STYLE
 from sim_bridge.plate_pushing import CONTEXT_NAMES, PLATE_SCENARIO_NAMES, make_plate_scenario
 from sim_bridge.tasks import TASKS, TEACHING_SCRIPTS
@@ -46,25 +45,13 @@ CONTEXT_TOLERANCE = 1e-4
 FAST = ("-p", "style.speed:=0.2", "-p", "style.dwell:=[0.2, 0.4]")
 
 
-class Events:
-    """The events of the recorder called ``name``, decoded."""
-
-    def __init__(self, ros, name):
-        self.items: list[dict] = []
-        ros.node.create_subscription(String, f"/{name}/events", lambda m: self.items.append(json.loads(m.data)),
-                                     RELIABLE)
-
-    def of(self, event):
-        return [e for e in self.items if e["event"] == event]
-
-
 def teach(ros, launch, tmp_path, task, scenario, seed, *recorder_args) -> tuple[Demonstration, Events]:
     """One demonstration of ``scenario`` taught by sim_teacher (``seed``) through its own recorder."""
     recorder, sim = f"recorder_{task}", f"sim_{task}"
     launch("sim_bridge", "--ros-args", "-r", f"__node:={sim}", "-p", "mode:=lockstep", "-p", f"scenario:={scenario}")
     launch("kp_recorder", "--ros-args", "-r", f"__node:={recorder}", "-p", f"demo_dir:={tmp_path}",
            "-p", "frames:=['']", *recorder_args)
-    events = Events(ros, recorder)
+    events = Events(ros, f"/{recorder}/events")
     keys = []  # the recorder's latched key positions: its services are up
     ros.node.create_subscription(PoseArray, f"/{recorder}/key_positions", keys.append, LATCHED)
     assert ros.spin_until(lambda: keys, 30)
