@@ -107,7 +107,7 @@ def test_teacher_teaches_plate_pushing_with_its_context(ros, launch, tmp_path):
     assert demo.context_names == CONTEXT_NAMES and demo.frames == {}
     print(f"context {demo.context.tolist()}, the plate at the reset {plate.tolist()}")
     assert np.abs(demo.context - plate).max() < CONTEXT_TOLERANCE
-    assert stops(demo) == [2, 4], "above behind the plate and behind it: stops"
+    assert stops(demo) == [2, 4, 6], "above behind the plate, behind it and at the push's end: stops"
     assert_keys_match(demo, bundled)
 
 
