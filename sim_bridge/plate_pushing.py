@@ -10,7 +10,7 @@ The skill (:func:`teaching_plan`) pushes the plate from where it is to :data:`CE
 of the robot's workspace on the table, along the plate-to-centre direction: from :data:`HOME` above
 the centre, above a point behind the plate, down behind it, push (the closed fingers' front along the
 push), retract up, back home. Above and behind the plate and the push's end are stops (``insert_here``
-twice), so that the descent and the push are straight rest-to-rest segments. The demonstrations
+three times), so that the descent and the push are straight rest-to-rest segments. The demonstrations
 (:data:`DEMO_SECTORS`) come in four sectors around the centre, one mixture component each
 (:data:`PLATE_COMPONENTS`, section III-B: the context chooses it): plates on the near side (pushed
 towards ``+y``, where the drags put them), on either side in x (pushed towards ``-x`` or ``+x``,
