@@ -141,6 +141,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from kp_promp.ros.common import ThrottledLog, run_node
+from kp_promp.ros.dedicated import DedicatedSubscription
 from kp_promp.ros.parameters import Spec, declare_parameters
 from sim_bridge.camera import CameraConfig
 from sim_bridge.plate_pushing import DRAG_DURATION, PlatePushingScene
@@ -274,7 +275,9 @@ class SimBridgeNode(Node):
         self._truth_period = self._period_of(self._settings["ground_truth_rate"])
         self._next_truth = 0.0
         self._divergences = 0  # of the scene's, reported so far
-        self.create_subscription(Float64MultiArray, "effort_controller/commands", self._on_command, _RELIABLE)
+        # the 1 kHz path on a thread of its own (kp_promp.ros.dedicated); _on_command takes the lock itself
+        self._commands = DedicatedSubscription(self, Float64MultiArray, "effort_controller/commands", self._on_command,
+                                               _RELIABLE)
         self.create_subscription(WrenchStamped, "sim/hand_wrench", self._on_wrench, _RELIABLE)
         self.create_subscription(PointStamped, "sim/plate_pushing/drag", self._on_plate_drag, _RELIABLE)
         self.create_service(SetBool, "gripper/command", self._on_gripper)
@@ -607,6 +610,7 @@ class SimBridgeNode(Node):
 
     def close(self) -> None:
         self._stop.set()
+        self._commands.destroy()
         self._pacer.join(timeout=2.0)
         if self._viewer is not None:
             self._viewer.close()

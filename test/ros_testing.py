@@ -17,6 +17,15 @@ from kp_promp.ros.client import RosClient
 VENV_BIN = Path(sys.executable).parent
 
 
+def node_lines(output: str) -> list[str]:
+    """The lines of a process's output that are the node's own.
+
+    Fast DDS may add one: a shared-memory port lock left by a process killed earlier (some tests SIGKILL
+    nodes on purpose) is reported ("RTPS_TRANSPORT_SHM Error ... open_and_lock_file failed"), then taken over.
+    """
+    return [line for line in output.strip().splitlines() if "RTPS_TRANSPORT_SHM" not in line]
+
+
 class NodeProcess:
     """A console script of this package running as a child process, logging to a file."""
 

@@ -28,6 +28,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
+from ros_testing import node_lines
 from synthetic import demo_set
 
 from kp_promp.model import KPModel, learn
@@ -109,16 +110,16 @@ class Controller:
         self.process = launch("kp_controller", "--ros-args", *ros_args, *args)
         self.commands, self.events, self.references = [], [], []
         node = ros.node
-        # a deep queue: the middleware's thread takes every command even while this process lags behind a
-        # 1 kHz stream in Python (with the node's keep-last 10 alone some would be overwritten)
+        # deep queues: the middleware's thread takes every command (reference, phase) even while this process lags
+        # behind a 1 kHz stream in Python (with the node's keep-last 10 alone some would be overwritten)
         node.create_subscription(Float64MultiArray, f"{namespace}/effort_controller/commands",
                                  lambda m: self.commands.append(np.array(m.data)), DEEP)
         events = node.create_subscription(String, f"{namespace}/kp_controller/events",
                                           lambda m: self.events.append(json.loads(m.data)), RELIABLE)
-        node.create_subscription(PoseStamped, f"{namespace}/kp_controller/reference", self.references.append, RELIABLE)
+        node.create_subscription(PoseStamped, f"{namespace}/kp_controller/reference", self.references.append, DEEP)
         self.phases = []
         node.create_subscription(Float64, f"{namespace}/kp_controller/phase", lambda m: self.phases.append(m.data),
-                                 RELIABLE)
+                                 DEEP)
         self.model_pub = node.create_publisher(String, f"{namespace}/kp_learner/model", LATCHED)
         self.robot = Robot(ros, joint_topic or f"{namespace}/joint_states", f"{namespace}/drill/pose")
         # a hang guard, not a budget: with background_fusion the node compiles its numba kernels before it
@@ -243,7 +244,10 @@ def test_done_ramps_to_zero_then_holds_it(ros, launch, short_model):
     assert done["reason"] == "finished" and "skill finished" in done["message"]
     # ~/phase after each reference: from the start to the end of the skill, never back
     assert ros.spin_until(lambda: len(controller.phases) >= len(controller.references) > 5, 10)
-    assert np.all(np.diff(controller.phases) >= 0) and controller.phases[0] < 0.05
+    # the first comes 10 cycles after the start: as far as any 10 cycles go (the robot's timer is slower than
+    # 1 kHz on a loaded machine, and each cycle advances the phase by its states' stamp difference)
+    steps = np.diff(controller.phases)
+    assert np.all(steps >= 0) and controller.phases[0] <= 2.0 * steps.max()
     # every 10th cycle (reference_divider): the last one within 10 cycles of the end, T = 0.85 s
     assert controller.phases[-1] == pytest.approx(KPModel.from_json(short_model).timing.total, abs=0.011)
     idle = controller.wait_for("idle")
@@ -299,7 +303,7 @@ def test_a_signal_stops_safely_then_exits(ros, launch, long_model, signals):
 
 def test_a_signal_while_idle_exits_at_once(ros, launch):
     controller = Controller(ros, launch)
-    assert controller.process.stop(signal.SIGINT) == 0
+    assert controller.process.stop(signal.SIGINT) == 0, controller.output()
     assert not controller.commands and "Traceback" not in controller.output()
 
 
@@ -489,7 +493,7 @@ def test_a_bad_start_up_value_exits_with_code_2_and_one_line(ros, launch, name, 
     output = process.output()
     assert process.stop() == 2, output
     assert f"parameter {name}" in output and phrase in output and "configuration error" in output, output
-    assert "Traceback" not in output and len(output.strip().splitlines()) == 1, output
+    assert "Traceback" not in output and len(node_lines(output)) == 1, output
 
 
 def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, launch, long_model):

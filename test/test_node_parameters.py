@@ -17,7 +17,7 @@ from nav_msgs.msg import Path as NavPath
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
-from ros_testing import VENV_BIN
+from ros_testing import VENV_BIN, node_lines
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from synthetic import demo_set
@@ -202,7 +202,7 @@ def test_bad_start_up_values_exit_with_code_2_and_one_line(launch, tmp_path):
         output = process.output()
         lines = [line for line in output.splitlines() if "configuration error" in line]
         assert code == 2 and len(lines) == 1 and phrase in lines[0], (process.name, phrase, output)
-        assert "Traceback" not in output and len(output.strip().splitlines()) == 1, output
+        assert "Traceback" not in output and len(node_lines(output)) == 1, output
 
 
 def test_run_time_values_take_effect(ros, launch, tmp_path):

@@ -242,14 +242,26 @@ def test_live_view_streams_transforms_and_teaches_through_foxglove_services(ros,
         keys = []
         ros.node.create_subscription(PoseArray, "/kp_recorder/key_positions", keys.append, LATCHED)
         trigger = response_decoder(client, "/kp_recorder/insert_here")
-        for name in ("/kp_recorder/start_demo", "/kp_recorder/insert_here"):
+
+        def call_through_viewer(name: str):
             call = client.call(name)
             assert client.wait(lambda: call in client.responses or call in client.failures, 20.0, spin.step), name
             assert call not in client.failures, client.failures[call]
             service, encoding, payload = client.responses[call]
             assert (service, encoding) == (client.services[name]["id"], "cdr")
-            answer = trigger(payload)
-            assert answer.success, (name, answer.message, recorder.output())
+            return trigger(payload)
+
+        # the recorder's joint-state subscription can match after the viewer's (discovery on a loaded machine):
+        # its refusal says so; ask again after each new state the viewer forwards (at most 50 times)
+        for _ in range(50):
+            answer = call_through_viewer("/kp_recorder/start_demo")
+            if answer.success or "no joint state received yet" not in answer.message:
+                break
+            count = len(client.messages("/joint_states"))
+            assert client.wait(lambda: len(client.messages("/joint_states")) > count, 10.0, spin.step)
+        assert answer.success, ("/kp_recorder/start_demo", answer.message, recorder.output())
+        answer = call_through_viewer("/kp_recorder/insert_here")
+        assert answer.success, ("/kp_recorder/insert_here", answer.message, recorder.output())
         assert client.wait(lambda: keys and len(keys[-1].poses) == 1, 10.0, spin.step), recorder.output()
     finally:
         client.close()

@@ -96,9 +96,11 @@ compiled at start-up) instead of in the pose callback.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import signal
+import threading
 import time
 from dataclasses import dataclass
 
@@ -122,6 +124,7 @@ from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
 from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
                                  pose_to_msg, run_node, stamp_seconds)
+from kp_promp.ros.dedicated import DedicatedSubscription, serialized
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
@@ -239,7 +242,11 @@ class ControllerNode(Node):
     def __init__(self, context: Context | None = None):
         """``context``: rclpy's context of the node (None: the global one), e.g. a test's own."""
         super().__init__("kp_controller", context=context)
-        declare_parameters(self, PARAMETER_SPECS, on_set=self._check_change)
+        # joint states arrive on a thread of their own (the 1 kHz path, kp_promp.ros.dedicated); every other
+        # callback holds this lock as they do, so that the node's state is only ever touched by one at a time
+        self._callback_lock = threading.RLock()
+        locked = functools.partial(serialized, self._callback_lock)
+        declare_parameters(self, PARAMETER_SPECS, on_set=locked(self._check_change))
         value = self._value
         self._period = value("control_period")
         self._state_timeout = value("joint_state_timeout")
@@ -253,7 +260,7 @@ class ControllerNode(Node):
         if self._background:
             kernels.warm_up()  # compiles (or loads from numba's cache) now, not in the first fusion
         self.gains = self._read_gains()
-        self.robot = RobotDescription(self, on_change=self._use_robot)
+        self.robot = RobotDescription(self, on_change=locked(self._use_robot))
         # the limits of the model in use (an FR3 waiting for its description: the Panda's until then)
         self._use_robot(self.robot.model)
         self._zero = np.zeros(7)
@@ -281,19 +288,22 @@ class ControllerNode(Node):
         self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
         self._gripper = self.create_client(SetBool, "gripper/command")
         self._gripper_name = self.resolve_service_name("gripper/command")
-        self._model_topic = self.create_subscription(String, value("model_topic"), self._on_model, LATCHED).topic_name
-        self._joint_topic = self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                                     RELIABLE).topic_name
+        self._model_topic = self.create_subscription(String, value("model_topic"), locked(self._on_model),
+                                                     LATCHED).topic_name
         self._pose_topics = {name: self.create_subscription(PoseStamped, f"{name}/pose",
-                                                            lambda m, n=name: self._on_pose(n, m), SENSOR).topic_name
+                                                            locked(lambda m, n=name: self._on_pose(n, m)),
+                                                            SENSOR).topic_name
                              for name in self._frames}
-        self.create_service(Trigger, "~/start", self._on_start)
-        self.create_service(Trigger, "~/stop", self._on_stop)
+        self.create_service(Trigger, "~/start", locked(self._on_start))
+        self.create_service(Trigger, "~/stop", locked(self._on_stop))
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # not sim time: a waiting lockstep sim's clock stands still
-        self.create_timer(WATCH_PERIOD, self._watch, clock=steady)
-        self._stop_timer = self.create_timer(self._period, self._on_stop_timer, clock=steady, autostart=False)
-        self._signal_guard = self.create_guard_condition(self._on_signal)
-        self.add_post_set_parameters_callback(self._on_parameters_set)
+        self.create_timer(WATCH_PERIOD, locked(self._watch), clock=steady)
+        self._stop_timer = self.create_timer(self._period, locked(self._on_stop_timer), clock=steady, autostart=False)
+        self._signal_guard = self.create_guard_condition(locked(self._on_signal))
+        self.add_post_set_parameters_callback(locked(self._on_parameters_set))
+        self._joint_states = DedicatedSubscription(self, JointState, "joint_states", self._on_joint_state, RELIABLE,
+                                                   lock=self._callback_lock)
+        self._joint_topic = self._joint_states.topic_name
         self.get_logger().info(f"waiting for a model on {self._model_topic}, joint states on {self._joint_topic} "
                                "and object poses; call ~/start")
 
@@ -605,6 +615,7 @@ class ControllerNode(Node):
         rclpy.try_shutdown(context=self.context)
 
     def close(self) -> None:
+        self._joint_states.destroy()
         for signum, handler in self._previous_handlers.items():
             signal.signal(signum, handler)
         self._previous_handlers = {}

@@ -1,0 +1,118 @@
+"""kp_promp.ros.dedicated: a subscription on a thread of its own, over real DDS (two nodes of two contexts)."""
+
+import threading
+
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Int64
+
+from kp_promp.ros.dedicated import DedicatedSubscription, serialized
+
+TIMEOUT = 30.0  # s, a hang guard: each wait ends on the event it waits for
+RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)  # none lost
+
+
+@pytest.fixture
+def node():
+    """A node in a namespace, in a context of its own (so that a test can shut it down)."""
+    context = Context()
+    rclpy.init(args=["--ros-args", "-r", "__ns:=/robot1", "-r", "counts:=renamed"], context=context)
+    node = rclpy.create_node("dedicated_test", context=context)
+    yield node
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+class Received:
+    """What the callback saw: the values, its threads, whether it held the lock; ``fail_on`` raises once."""
+
+    def __init__(self, lock=None, fail_on=None):
+        self.values, self.threads, self.locked = [], set(), []
+        self.lock, self.fail_on = lock, fail_on
+        self.changed = threading.Condition()
+
+    def __call__(self, message: Int64) -> None:
+        self.threads.add(threading.current_thread().name)
+        if self.lock is not None:
+            self.locked.append(self.lock.locked())
+        if message.data == self.fail_on:
+            self.fail_on = None
+            raise RuntimeError("a bug in the callback")
+        with self.changed:
+            self.values.append(message.data)
+            self.changed.notify_all()
+
+    def wait_for(self, count: int) -> bool:
+        with self.changed:
+            return self.changed.wait_for(lambda: len(self.values) >= count, TIMEOUT)
+
+
+def publish_until_matched(ros, subscription, topic: str):
+    publisher = ros.node.create_publisher(Int64, topic, RELIABLE)
+    assert ros.spin_until(lambda: publisher.get_subscription_count() > 0
+                          and subscription.get_publisher_count() > 0, TIMEOUT)
+    return publisher
+
+
+def test_every_message_arrives_in_order_on_its_thread_with_the_names_resolved(ros, node):
+    received = Received()
+    subscription = DedicatedSubscription(node, Int64, "counts", received, RELIABLE)
+    try:
+        assert subscription.topic_name == "/robot1/renamed"  # the namespace and the remapping, as rcl does
+        publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
+        for value in range(200):
+            publisher.publish(Int64(data=value))
+        assert received.wait_for(200)
+        assert received.values == list(range(200))  # none lost (keep all), none reordered
+        assert received.threads == {"dedicated:/robot1/renamed"}
+    finally:
+        subscription.destroy()
+
+
+def test_a_failing_callback_is_logged_and_the_next_message_still_arrives(ros, node):
+    received = Received(fail_on=1)
+    subscription = DedicatedSubscription(node, Int64, "counts", received, RELIABLE)
+    try:
+        publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
+        for value in range(3):
+            publisher.publish(Int64(data=value))
+        assert received.wait_for(2)
+        assert received.values == [0, 2] and subscription.errors == 1
+    finally:
+        subscription.destroy()
+
+
+def test_the_callback_holds_the_lock_that_the_executor_callbacks_hold(ros, node):
+    lock = threading.Lock()
+    received = Received(lock=lock)
+    subscription = DedicatedSubscription(node, Int64, "counts", received, RELIABLE, lock=lock)
+    try:
+        publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
+        with lock:  # while another callback runs, none is delivered
+            publisher.publish(Int64(data=7))
+            ros.spin_for(0.2)
+            assert received.values == []
+        assert received.wait_for(1) and received.values == [7] and received.locked == [True]
+    finally:
+        subscription.destroy()
+    inside = []
+    serialized(lock, lambda: inside.append(lock.locked()))()
+    assert not lock.locked()
+    assert inside == [True]
+
+
+def test_destroy_and_shutdown_end_the_thread(ros, node):
+    subscription = DedicatedSubscription(node, Int64, "counts", Received(), RELIABLE)
+    publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
+    subscription.destroy()
+    assert not subscription._thread.is_alive()
+    assert ros.spin_until(lambda: publisher.get_subscription_count() == 0, TIMEOUT)
+    subscription.destroy()  # idempotent
+
+    other = DedicatedSubscription(node, Int64, "counts", Received(), RELIABLE)
+    rclpy.shutdown(context=node.context)  # as rclpy's signal handler or run_node does
+    other._thread.join(TIMEOUT)
+    assert not other._thread.is_alive()
+    other.destroy()
