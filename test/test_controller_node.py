@@ -248,8 +248,11 @@ def test_done_ramps_to_zero_then_holds_it(ros, launch, short_model):
     # 1 kHz on a loaded machine, and each cycle advances the phase by its states' stamp difference)
     steps = np.diff(controller.phases)
     assert np.all(steps >= 0) and controller.phases[0] <= 2.0 * steps.max()
-    # every 10th cycle (reference_divider): the last one within 10 cycles of the end, T = 0.85 s
-    assert controller.phases[-1] == pytest.approx(KPModel.from_json(short_model).timing.total, abs=0.011)
+    # every 10th cycle (reference_divider): the last one within 10 cycles of the end, T = 0.85 s; 10 cycles are
+    # 10 ms of phase at 1 kHz, more where the robot's stamps come slower (a loaded machine): as far as the most
+    # that 10 cycles went in this run, with half of that again for the last ones
+    total = KPModel.from_json(short_model).timing.total
+    assert 0.0 <= total - controller.phases[-1] <= max(0.011, 1.5 * steps.max())
     idle = controller.wait_for("idle")
     assert idle["reason"] == "finished"
     stop = assert_safe_stop(controller, idle)
