@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from kp_promp import kernels
 from kp_promp.basis import OptimalBasis
 from kp_promp.distribution import Gaussian
 from kp_promp.linalg import solve_spd, symmetric_eigh
@@ -92,6 +93,7 @@ class TrajectoryTracker:
         # constant per cycle: [K D] (d, 2d) and [K D I] (d, 3d)
         self._design = np.hstack([self.stiffness, self.damping])
         self._gain_rows = np.hstack([self.stiffness, self.damping, np.eye(d)])
+        self._gain_bound_array = np.array(self.gain_bounds, dtype=float)  # (2, 2), for kernels.tracking_command
 
     def basis_matrices(self, t: float, hold: bool = False, basis: OptimalBasis | None = None,
                        rate: tuple[float, float] | None = None) -> tuple[NDArray, NDArray, NDArray]:
@@ -104,25 +106,37 @@ class TrajectoryTracker:
         phi, phi_d, phi_dd = self._expanded(t, hold, basis, rate)
         return phi, phi_d, phi_dd
 
-    def _expanded(self, t: float, hold: bool, basis: OptimalBasis | None, rate: tuple[float, float] | None
-                  ) -> NDArray:
-        """``Phi``, ``Phid``, ``Phidd`` of :meth:`basis_matrices` as one array (3, d, (N+2) d)."""
+    def rows(self, t: float, hold: bool = False, basis: OptimalBasis | None = None,
+             rate: tuple[float, float] | None = None) -> NDArray:
+        """The per-DoF rows (3, N+2) of :meth:`basis_matrices` (``Phi = rows[0] kron I_d``, ...)."""
         rows = (self.basis if basis is None else basis).rows_at(t)
         if rate is not None:
             rows = scale_rows(rows, *rate)
         if hold:
             rows[1:] = 0.0
-        return self.basis.expand(rows)
+        return rows
+
+    def _expanded(self, t: float, hold: bool, basis: OptimalBasis | None, rate: tuple[float, float] | None
+                  ) -> NDArray:
+        """``Phi``, ``Phid``, ``Phidd`` of :meth:`basis_matrices` as one array (3, d, (N+2) d)."""
+        return self.basis.expand(self.rows(t, hold, basis, rate))
 
     def command(self, weights: Gaussian, t: float, y: NDArray, yd: NDArray, hold: bool = False,
-                basis: OptimalBasis | None = None, rate: tuple[float, float] | None = None) -> TrackingCommand:
+                basis: OptimalBasis | None = None, rate: tuple[float, float] | None = None,
+                compiled: bool = False) -> TrackingCommand:
         """Mean acceleration ``mu_a|x`` (eq. 8, bounded gains) at phase ``t`` for ``(y, yd)``.
 
         With ``hold`` the reference velocity and acceleration are zero (resting at a
         knot or after the end). ``weights`` are those of ``basis`` (default: the tracker's);
-        ``rate`` that of the phase (see :meth:`basis_matrices`).
+        ``rate`` that of the phase (see :meth:`basis_matrices`). ``compiled``: by
+        :func:`kp_promp.kernels.tracking_command` (ready kernels required; the same to rounding).
         """
         d = self.basis.n_dof
+        if compiled:
+            acceleration, reference, prior = kernels.tracking_command(
+                self.rows(t, hold, basis, rate), weights.mean, weights.covariance, y, yd, self.noise, self._design,
+                self._gain_rows, self._gain_bound_array)
+            return TrackingCommand(acceleration, reference[:d], reference[d:], prior[:d])
         prior, reference, gains, innovation = self._eq9(weights, self._expanded(t, hold, basis, rate), y, yd)
         acceleration = prior[2 * d:] - _bounded(gains, self.gain_bounds) @ innovation
         return TrackingCommand(acceleration, reference[:d], reference[d:], prior[:d])

@@ -1,4 +1,4 @@
-"""Compiled kernels of the frame fusion (eq. 6 and the key orientations of IV-B), optional.
+"""Compiled kernels of the frame fusion (eq. 6 and the key orientations of IV-B) and of the control cycle, optional.
 
 A new object pose makes the controller fuse the frames again: map every frame's weight
 Gaussian into the base frame block by block (``Lambda' = Rbar Lambda Rbar^T``,
@@ -6,9 +6,19 @@ Gaussian into the base frame block by block (``Lambda' = Rbar Lambda Rbar^T``,
 Gauss-Newton on SO(3). In numpy that is some sixty small calls, each holding the
 interpreter lock, about 0.45 ms. With ``numba`` these kernels do the same arithmetic
 compiled and without the interpreter lock (``nogil``), so that a fusion on a worker thread
-does not hold up the 1 kHz control thread. The numpy code of :mod:`kp_promp.frames` and
-:mod:`kp_promp.orientation` stays the reference (the tests compare both at 1e-12) and
-runs wherever the kernels are not ready.
+does not hold up the 1 kHz control thread.
+
+The control cycle (:meth:`kp_promp.skill.SkillController.step` with ``compiled=True``): the
+conditioning and bounded gains of eq. 7-9 (:meth:`kp_promp.controller.TrajectoryTracker.command`),
+the orientation target and eq. 10, and the joint-space composition with its safety bounds
+(``SkillController._compose``) are three kernels, about a hundred small numpy calls in all
+(measured: the cycle's CPU time falls to about a third, see ``benchmarks/bench_controller.py``).
+These keep the interpreter lock: a kernel that released it would hand it to a waiting worker
+thread, and the cycle would wait for it back (up to the 5 ms switch interval).
+
+The numpy code of :mod:`kp_promp.frames`, :mod:`kp_promp.orientation`, :mod:`kp_promp.controller`
+and :mod:`kp_promp.skill` stays the reference (the tests compare both at 1e-12 relative) and runs
+wherever the kernels are not ready.
 
 Nothing here imports numba by itself: :func:`warm_up` imports and compiles the kernels
 (seconds; cached on disk next to this file when it is writable) and :func:`ready` tells
@@ -25,7 +35,8 @@ import threading
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["fuse_orientations", "ready", "rest_ratios", "rotate_information", "warm_up"]
+__all__ = ["angular_acceleration", "composed_acceleration", "fuse_orientations", "ready", "rest_ratios",
+           "rotate_information", "tracking_command", "warm_up"]
 
 _kernels: dict = {}
 _lock = threading.Lock()
@@ -47,7 +58,8 @@ def warm_up() -> bool:
             import numba
         except ImportError:
             return False
-        compiled = {name: numba.njit(cache=True, nogil=True)(function) for name, function in _PYTHON.items()}
+        compiled = {name: numba.njit(cache=True, nogil=name not in _HOLDS_THE_LOCK)(function)
+                    for name, function in _PYTHON.items()}
         globals().update(compiled)  # the kernels call each other by these names
         eye = np.eye(3)
         compiled["_rotate_information"](np.eye(6), np.zeros(6), eye, np.zeros(3), 2, 1)
@@ -56,8 +68,22 @@ def warm_up() -> bool:
         start = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]])
         compiled["_rest_ratios"](np.ones(2), np.vstack([np.zeros((3, 3)), start]), np.ones((2, 3)), start,
                                  np.ones(3), np.ones(3), True)
+        _warm_up_the_cycle(compiled)
         _kernels.update(compiled)
         return True
+
+
+def _warm_up_the_cycle(compiled: dict) -> None:
+    """Compile the control cycle's kernels for the argument types :mod:`kp_promp.skill` passes."""
+    eye, n_basis = np.eye(3), 7
+    rows = np.ones((3, n_basis))
+    compiled["_tracking_command"](rows, np.zeros(3 * n_basis), np.eye(3 * n_basis), np.zeros(3), np.zeros(3),
+                                  np.eye(6), np.ones((3, 6)), np.ones((3, 9)), np.ones((2, 2)))
+    compiled["_angular_acceleration"](eye, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), eye, eye, np.zeros(3), 0.5,
+                                      eye, eye, 1.0, 1.0)
+    compiled["_composed_acceleration"](np.ones((6, 7)), np.zeros(6), np.zeros(6), np.zeros(7), np.zeros(7), np.ones(6),
+                                       np.eye(7), 1.0, np.zeros(7), np.ones(2), -np.ones(7), np.ones(7), np.ones(7),
+                                       1e-3, np.ones(3))
 
 
 def _compiled(function):
@@ -66,7 +92,14 @@ def _compiled(function):
     return function
 
 
+def _holds_the_lock(function):
+    """Registers a kernel of the control cycle: compiled without ``nogil`` (see the module docstring)."""
+    _HOLDS_THE_LOCK.add(function.__name__)
+    return _compiled(function)
+
+
 _PYTHON: dict = {}
+_HOLDS_THE_LOCK: set = set()
 
 
 @_compiled
@@ -340,3 +373,211 @@ def rest_ratios(h: NDArray, weights: NDArray, delta: NDArray, start: NDArray, v_
     """Signed ratios of a re-timed rest's first run and d/dh (:class:`kp_promp.retiming._RestConstraints`)."""
     values, jac = _kernels["_rest_ratios"](h, weights, delta, start, v_max, a_max, gradient)
     return values, (jac if gradient else None)
+
+
+# -- the control cycle (1 kHz): compiled without ``nogil``, see the module docstring ------------------------------
+
+
+@_compiled
+def _solve_spd(a, b):  # pragma: no cover - compiled
+    """:func:`kp_promp.linalg.solve_spd` for ``b`` (n, m): Cholesky on the upper triangle (as LAPACK's dposv), else LU."""
+    n, m = b.shape
+    lower = np.zeros((n, n))
+    for j in range(n):
+        pivot = a[j, j]
+        for k in range(j):
+            pivot -= lower[j, k] * lower[j, k]
+        if not pivot > 0.0:  # not positive definite to working precision (or NaN): as numpy.linalg.solve
+            return np.linalg.solve(a, b)
+        lower[j, j] = np.sqrt(pivot)
+        for i in range(j + 1, n):
+            total = a[j, i]
+            for k in range(j):
+                total -= lower[i, k] * lower[j, k]
+            lower[i, j] = total / lower[j, j]
+    x = b.copy()
+    for c in range(m):
+        for i in range(n):
+            total = x[i, c]
+            for k in range(i):
+                total -= lower[i, k] * x[k, c]
+            x[i, c] = total / lower[i, i]
+        for i in range(n - 1, -1, -1):
+            total = x[i, c]
+            for k in range(i + 1, n):
+                total -= lower[k, i] * x[k, c]
+            x[i, c] = total / lower[i, i]
+    return x
+
+
+@_holds_the_lock
+def _tracking_command(rows, mean, covariance, y, yd, noise, design, gain_rows, gain_bounds):  # pragma: no cover
+    """:meth:`kp_promp.controller.TrajectoryTracker.command` on the rows (3, B) of ``Phi`` (3, d, B d) = rows kron I_d."""
+    d = y.shape[0]
+    n_basis = rows.shape[1]
+    prior = np.zeros(3 * d)
+    for k in range(3):
+        for i in range(d):
+            total = 0.0
+            for b in range(n_basis):
+                total += rows[k, b] * mean[b * d + i]
+            prior[k * d + i] = total
+    # Sigma_w H^T (B d, 2d), then (Phi, Phid, Phidd) Sigma_w H^T (3d, 2d)
+    sigma_ht = np.zeros((n_basis * d, 2 * d))
+    for r in range(n_basis * d):
+        for l in range(2):
+            for j in range(d):
+                total = 0.0
+                for b in range(n_basis):
+                    total += covariance[r, b * d + j] * rows[l, b]
+                sigma_ht[r, l * d + j] = total
+    projected = np.zeros((3 * d, 2 * d))
+    for k in range(3):
+        for i in range(d):
+            for c in range(2 * d):
+                total = 0.0
+                for b in range(n_basis):
+                    total += rows[k, b] * sigma_ht[b * d + i, c]
+                projected[k * d + i, c] = total
+    innovation = np.empty(2 * d)
+    for i in range(d):
+        innovation[i] = y[i] - prior[i]
+        innovation[d + i] = yd[i] - prior[d + i]
+    system = projected[:2 * d] + noise
+    rhs = np.empty((2 * d, 1 + d))
+    rhs[:, 0] = innovation
+    rhs[:, 1:] = (gain_rows @ projected).T
+    solved = _solve_spd(system, rhs)
+    reference = prior[:2 * d].copy()
+    for r in range(2 * d):
+        for c in range(2 * d):
+            reference[r] += projected[r, c] * solved[c, 0]
+    gains = design - solved[:, 1:].T
+    acceleration = prior[2 * d:].copy()
+    for block in range(2):  # K~ and D~ symmetric, their eigenvalues clipped (kp_promp.controller._bounded)
+        part = gains[:, block * d:(block + 1) * d]
+        values, vectors = np.linalg.eigh(0.5 * (part + part.T))
+        clipped = np.minimum(np.maximum(values, gain_bounds[block, 0]), gain_bounds[block, 1])
+        bounded = (vectors * clipped) @ vectors.T
+        acceleration -= bounded @ innovation[block * d:(block + 1) * d]
+    return acceleration, reference, prior
+
+
+@_compiled
+def _quat_from_matrix(m):  # pragma: no cover - compiled
+    """:func:`kp_promp.quaternion.from_matrix` (Shepperd's method, w >= 0)."""
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    k, largest = 3, trace
+    for i in range(3):
+        if m[i, i] > largest:  # the first of the largest, as list.index(max(...))
+            k, largest = i, m[i, i]
+    q = np.empty(4)
+    if k == 3:
+        w = 0.5 * np.sqrt(1.0 + trace)
+        q[0], q[1], q[2], q[3] = (m[2, 1] - m[1, 2]) / (4 * w), (m[0, 2] - m[2, 0]) / (4 * w), \
+            (m[1, 0] - m[0, 1]) / (4 * w), w
+    else:
+        i, j, n = k, (k + 1) % 3, (k + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[n, n])
+        q[i], q[j], q[n], q[3] = 0.25 * s, (m[j, i] + m[i, j]) / s, (m[n, i] + m[i, n]) / s, (m[n, j] - m[j, n]) / s
+    norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q / norm if q[3] >= 0 else -q / norm
+
+
+@_holds_the_lock
+def _angular_acceleration(rotation, omega, start_mean, start_covariance, end_covariance, rotvec, blend, gain,
+                          error_covariance, max_angular_velocity, damping):  # pragma: no cover - compiled
+    """The orientation target of :meth:`kp_promp.skill.SkillController._orientation_target` and eq. 10.
+
+    ``-damping (omega - omega_d)`` with ``omega_d`` of
+    :func:`kp_promp.orientation.angular_velocity_command`, and the target quaternion (4,).
+    """
+    target = _quat_multiply(_quat_exp(blend * rotvec), start_mean)
+    covariance = (1.0 - blend) * start_covariance + blend * end_covariance
+    current = _quat_from_matrix(rotation)
+    delta = _quat_log(_quat_multiply(target, np.array([-current[0], -current[1], -current[2], current[3]])))
+    solved = _solve_spd(error_covariance + covariance, delta.reshape(3, 1))[:, 0].copy()
+    omega_d = gain @ (error_covariance @ solved)
+    norm = np.sqrt(omega_d[0] ** 2 + omega_d[1] ** 2 + omega_d[2] ** 2)
+    if norm > max_angular_velocity:
+        omega_d = omega_d * (max_angular_velocity / norm)
+    return -damping * (omega - omega_d), target
+
+
+@_holds_the_lock
+def _composed_acceleration(jacobian, bias, task, q, dq, row_weights, posture_hessian, posture_weight, posture,
+                           posture_gains, position_lower, position_upper, velocity_limit, dt,
+                           bound_parameters):  # pragma: no cover - compiled
+    """:meth:`kp_promp.skill.SkillController._compose`: the weighted least squares ``ddq`` (7,), bounded by
+    :func:`kp_promp.safety.joint_acceleration_bounds` (``bound_parameters``: margin, brake acceleration,
+    velocity fraction)."""
+    n_rows, n_joints = jacobian.shape
+    hessian = posture_hessian.copy()
+    gradient = np.empty((n_joints, 1))
+    for a in range(n_joints):
+        total = 0.0
+        for r in range(n_rows):
+            total += jacobian[r, a] * row_weights[r] * (task[r] - bias[r])
+        gradient[a, 0] = total + posture_weight * (posture_gains[0] * (posture[a] - q[a]) - posture_gains[1] * dq[a])
+        for b in range(n_joints):
+            total = 0.0
+            for r in range(n_rows):
+                total += jacobian[r, a] * row_weights[r] * jacobian[r, b]
+            hessian[a, b] += total
+    ddq = _solve_spd(hessian, gradient)[:, 0]
+    margin, brake, fraction = bound_parameters[0], bound_parameters[1], bound_parameters[2]
+    room_up = np.maximum(position_upper - margin - q, 0.0)
+    room_down = np.maximum(q - (position_lower + margin), 0.0)
+    v_cap = fraction * velocity_limit
+    v_up = np.minimum(np.sqrt(2.0 * brake * room_up), v_cap)
+    v_down = np.minimum(np.sqrt(2.0 * brake * room_down), v_cap)
+    return np.minimum(np.maximum(ddq, (-v_down - dq) / dt), (v_up - dq) / dt)
+
+
+def _floats(array) -> NDArray:
+    """A C-contiguous float64 array (the layout the kernels were compiled for: no compilation in the loop)."""
+    return np.ascontiguousarray(array, dtype=float)
+
+
+def tracking_command(rows: NDArray, mean: NDArray, covariance: NDArray, y: NDArray, yd: NDArray, noise: NDArray,
+                     design: NDArray, gain_rows: NDArray, gain_bounds: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Eq. 8-9 with bounded gains, as :meth:`kp_promp.controller.TrajectoryTracker.command`.
+
+    ``rows`` (3, B) are the per-DoF basis rows (``Phi = rows kron I_d``), the weights ``mean``
+    (B d,) and ``covariance`` (B d, B d), the state ``y``, ``yd`` (d,); the tracker's ``noise``
+    (2d, 2d), ``[K D]`` (d, 2d), ``[K D I]`` (d, 3d) and ``gain_bounds`` (2, 2) (low, high) of
+    ``K~`` and ``D~``. Returns ``mu_a|x`` (d,), ``H mu_w|x`` (2d,), ``(Phi, Phid, Phidd) mu_w`` (3d,).
+    """
+    return _kernels["_tracking_command"](_floats(rows), _floats(mean), _floats(covariance), _floats(y), _floats(yd),
+                                         noise, design, gain_rows, gain_bounds)
+
+
+def angular_acceleration(rotation: NDArray, omega: NDArray, start_mean: NDArray, start_covariance: NDArray,
+                         end_covariance: NDArray, rotvec: NDArray, blend: float, gain: NDArray,
+                         error_covariance: NDArray, max_angular_velocity: float,
+                         damping: float) -> tuple[NDArray, NDArray]:
+    """The orientation task's angular acceleration (3,) and target quaternion (4,) (eq. 10).
+
+    The target is ``Exp(blend rotvec) start_mean`` with the covariance blended from
+    ``start_covariance`` to ``end_covariance``; ``rotation`` (3, 3) and ``omega`` (3,) are the
+    hand's; ``gain`` K_ori and ``error_covariance`` (3, 3) as :func:`kp_promp.orientation.angular_velocity_command`.
+    """
+    return _kernels["_angular_acceleration"](_floats(rotation), _floats(omega), _floats(start_mean),
+                                             _floats(start_covariance), _floats(end_covariance), _floats(rotvec),
+                                             float(blend), gain, error_covariance, float(max_angular_velocity),
+                                             float(damping))
+
+
+def composed_acceleration(jacobian: NDArray, bias: NDArray, task: NDArray, q: NDArray, dq: NDArray,
+                          row_weights: NDArray, posture_hessian: NDArray, posture_weight: float, posture: NDArray,
+                          posture_gains: NDArray, position_lower: NDArray, position_upper: NDArray,
+                          velocity_limit: NDArray, dt: float, bound_parameters: NDArray) -> NDArray:
+    """Joint accelerations (7,) of the task composition, bounded for the joint limits (``SkillController._compose``).
+
+    ``task`` (6,) is the linear then angular acceleration, ``bound_parameters`` (3,) the
+    margin, brake acceleration and velocity fraction of :func:`kp_promp.safety.joint_acceleration_bounds`.
+    """
+    return _kernels["_composed_acceleration"](_floats(jacobian), _floats(bias), _floats(task), _floats(q), _floats(dq),
+                                              row_weights, posture_hessian, float(posture_weight), posture,
+                                              posture_gains, position_lower, position_upper, velocity_limit,
+                                              float(dt), bound_parameters)

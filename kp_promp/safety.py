@@ -22,17 +22,21 @@ from numpy.typing import NDArray
 
 from kp_promp.robot import PandaLimits
 
-__all__ = ["STATE_POSITION_MARGIN", "STATE_VELOCITY_FACTOR", "TorqueGuard", "joint_acceleration_bounds"]
+__all__ = ["JOINT_BOUND_PARAMETERS", "STATE_POSITION_MARGIN", "STATE_VELOCITY_FACTOR", "TorqueGuard",
+           "joint_acceleration_bounds"]
 
 # A reading beyond the joint range by more than this (rad), or faster than this multiple of the
 # velocity limits, is not a state of the arm: a broken sensor, a wrong joint order, degrees.
 STATE_POSITION_MARGIN = 0.1
 STATE_VELOCITY_FACTOR = 2.0
+#: The defaults of :func:`joint_acceleration_bounds`: margin (rad), brake acceleration (rad/s^2), velocity fraction.
+JOINT_BOUND_PARAMETERS = (0.05, 5.0, 0.9)
 
 
-def joint_acceleration_bounds(q: NDArray, dq: NDArray, dt: float, limits: PandaLimits, margin: float = 0.05,
-                              brake_acceleration: float = 5.0, velocity_fraction: float = 0.9
-                              ) -> tuple[NDArray, NDArray]:
+def joint_acceleration_bounds(q: NDArray, dq: NDArray, dt: float, limits: PandaLimits,
+                              margin: float = JOINT_BOUND_PARAMETERS[0],
+                              brake_acceleration: float = JOINT_BOUND_PARAMETERS[1],
+                              velocity_fraction: float = JOINT_BOUND_PARAMETERS[2]) -> tuple[NDArray, NDArray]:
     """Lower and upper bounds (7,) on joint accelerations for the next step of ``dt``.
 
     The velocity towards a limit may not exceed ``sqrt(2 a_brake d)``, with ``d`` the

@@ -71,6 +71,7 @@ from typing import Mapping, Protocol, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from kp_promp import kernels
 from kp_promp import quaternion as quat
 from kp_promp.basis import OptimalBasis
 from kp_promp.controller import TrajectoryTracker
@@ -81,7 +82,7 @@ from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.phase import PhaseRate, mahalanobis, scale_rows
 from kp_promp.retiming import Plan, RestTiming, retimed_plan
 from kp_promp.robot import JOINT_FRICTION, PandaLimits, PandaModel, READY_CONFIGURATION
-from kp_promp.safety import TorqueGuard, joint_acceleration_bounds
+from kp_promp.safety import JOINT_BOUND_PARAMETERS, TorqueGuard, joint_acceleration_bounds
 from kp_promp.transforms import Pose
 from kp_promp.validation import finite_array
 from kp_promp.worker import LatestRequestWorker
@@ -297,12 +298,18 @@ class SkillController:
         others keep their timing).
     background : bool
         Compute new fusions and timings on a worker thread (call :meth:`close` at the end).
+    compiled : bool
+        Run the cycle on the compiled kernels of :mod:`kp_promp.kernels` (equal to the numpy
+        cycle to rounding, about three times faster): compiles them here (:func:`kp_promp.kernels.warm_up`,
+        seconds the first time, then from numba's cache) and keeps numpy when numba is missing
+        or ``KP_PROMP_NUMBA=0``; ``compiled`` then tells which runs.
     """
 
     def __init__(self, model: SkillModel, gains: ControllerGains = ControllerGains(), robot: PandaModel | None = None,
                  limits: PandaLimits | None = None, dt: float = 0.001, retiming: bool | RetimingOptions = False,
-                 background: bool = False):
+                 background: bool = False, compiled: bool = False):
         self.model, self.gains, self.dt = model, gains, dt
+        self.compiled = compiled and kernels.warm_up()
         options = retiming if isinstance(retiming, RetimingOptions) else RetimingOptions(enabled=bool(retiming))
         possible = hasattr(model, "v_max") and type(model.basis) is OptimalBasis
         self.retiming = options if possible else replace(options, enabled=False)
@@ -327,6 +334,10 @@ class SkillController:
         self._orientation_gain = gains.orientation_gain * eye
         self._orientation_error = gains.orientation_error_std**2 * eye
         self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
+        # the constants of _compose as kernels.composed_acceleration takes them (C-contiguous float arrays)
+        self._kernel_constants = (np.array(self._posture[1:]), *(np.ascontiguousarray(a, dtype=float) for a in (
+            self.limits.position_lower, self.limits.position_upper, self.limits.velocity)))
+        self._bound_parameters = np.array(JOINT_BOUND_PARAMETERS, dtype=float)
         self._start: tuple[NDArray, NDArray] | None = None
         # what the fusion is conditioned on besides the frames: (context, component), replaced whole
         self._conditioning: tuple[NDArray | None, int | None] = (None, None)
@@ -628,26 +639,42 @@ class SkillController:
         index = active.plan.link_index(self.phase)
         link = active.plan.links[index]
         tracking = self.tracker.command(active.link_weights[index], self.phase - link.start, position, velocity,
-                                        hold, link.basis, rate)
-        target = self._orientation_target(active)
-        omega_d = angular_velocity_command(quat.from_matrix(rotation), target, self._orientation_gain,
-                                           self._orientation_error, self.gains.max_angular_velocity)
-        angular = -self.gains.orientation_damping * (omega - omega_d)
+                                        hold, link.basis, rate, compiled=self.compiled)
+        angular, target = self._angular_acceleration(active, rotation, omega)
         ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
         torque = (self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian, gripper_width)
                   + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, tracking.reference,
-                          tracking.prior_reference, target.mean, self.done, retimed)
+                          tracking.prior_reference, target, self.done, retimed)
 
-    def _orientation_target(self, active: PlanUpdate) -> OrientationGaussian:
-        """Key orientation interpolated along the current segment (smooth in the phase)."""
+    def _angular_acceleration(self, active: PlanUpdate, rotation: NDArray, omega: NDArray) -> tuple[NDArray, NDArray]:
+        """The orientation task (3,): ``-D_ori (omega - omega_d)`` with eq. 10's ``omega_d`` towards the
+        interpolated key orientation, and that target's mean (4,)."""
+        if self.compiled:
+            n, blend = self._orientation_blend(active)
+            start, end = active.orientations[n], active.orientations[n + 1]
+            return kernels.angular_acceleration(rotation, omega, start.mean, start.covariance, end.covariance,
+                                                active.rotvecs[n], blend, self._orientation_gain,
+                                                self._orientation_error, self.gains.max_angular_velocity,
+                                                self.gains.orientation_damping)
+        target = self._orientation_target(active)
+        omega_d = angular_velocity_command(quat.from_matrix(rotation), target, self._orientation_gain,
+                                           self._orientation_error, self.gains.max_angular_velocity)
+        return -self.gains.orientation_damping * (omega - omega_d), target.mean
+
+    def _orientation_blend(self, active: PlanUpdate) -> tuple[int, float]:
+        """The key segment n of the phase and how far the orientation has turned along it (0..1, smooth)."""
         if active.plan.offline:
             n, tau = self.model.basis.find_segment(self.phase)
             s = min(max(float(tau / self.model.basis.durations[n]), 0.0), 1.0)
         else:  # continuous across the switch (see Plan.fraction)
             n, s = active.plan.fraction(self.phase)
-        blend = s * s * (3.0 - 2.0 * s)
+        return n, s * s * (3.0 - 2.0 * s)
+
+    def _orientation_target(self, active: PlanUpdate) -> OrientationGaussian:
+        """Key orientation interpolated along the current segment (smooth in the phase)."""
+        n, blend = self._orientation_blend(active)
         start, end = active.orientations[n], active.orientations[n + 1]
         mean = quat.multiply(quat.exp(blend * active.rotvecs[n]), start.mean)
         return OrientationGaussian(mean, (1.0 - blend) * start.covariance + blend * end.covariance)
@@ -662,6 +689,10 @@ class SkillController:
         of the rows' weights (the tasks' inverse variances).
         """
         target, stiffness, damping = self._posture
+        if self.compiled:
+            return kernels.composed_acceleration(jacobian, bias, np.concatenate([linear, angular]), q, dq,
+                                                 self._row_weights, self._posture_hessian, self._posture_weight,
+                                                 target, *self._kernel_constants, self.dt, self._bound_parameters)
         weighted = jacobian.T * self._row_weights  # J^T W, (7, 6)
         hessian = weighted @ jacobian + self._posture_hessian
         gradient = weighted @ (np.concatenate([linear, angular]) - bias) \

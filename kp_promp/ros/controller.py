@@ -91,11 +91,15 @@ remaining key positions re-times the rest of the motion (``started`` says whethe
 ``retimed`` comes on the first cycle that runs on a new timing, with its ``phase``, the plan's new
 ``duration`` and the run's count ``retimings`` so far, and the run's end event counts them); with
 ``background_fusion`` the fusion and the re-timing run on a worker thread (the numba kernels
-compiled at start-up) instead of in the pose callback.
+compiled at start-up) instead of in the pose callback. The control cycle runs on the compiled
+kernels of :mod:`kp_promp.kernels` (``SkillController(compiled=True)``, warmed up before the node
+subscribes; ``KP_PROMP_NUMBA=0`` keeps numpy), and the executable freezes its start-up objects for
+the garbage collector.
 """
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import signal
@@ -250,8 +254,8 @@ class ControllerNode(Node):
         self._divider, self._hold_time = value("reference_divider"), value("stop_hold_time")
         self._frames = tuple(f for f in value("frames") if f)
         self._background = value("background_fusion")
-        if self._background:
-            kernels.warm_up()  # compiles (or loads from numba's cache) now, not in the first fusion
+        # the compiled cycle (and fusion) kernels: compiled (or loaded from numba's cache) now, before any subscription
+        self._compiled = kernels.warm_up()
         self.gains = self._read_gains()
         self.robot = RobotDescription(self, on_change=self._use_robot)
         # the limits of the model in use (an FR3 waiting for its description: the Panda's until then)
@@ -485,7 +489,7 @@ class ControllerNode(Node):
             gains = self._read_gains()
             retiming = self.get_parameter("retiming").value
             skill = SkillController(self.model, gains, robot, self._limits, dt=self._period, retiming=retiming,
-                                    background=self._background)
+                                    background=self._background, compiled=self._compiled)
             events = skill.start(state.q, state.dq, self._current_poses(), self._task_context(self.model))
         except Exception as error:  # noqa: BLE001 - ValueError expected; a refused start must not end a stop
             response.success, response.message = False, f"not started: {error}"
@@ -682,6 +686,10 @@ class ControllerNode(Node):
 def _node() -> ControllerNode:
     node = ControllerNode()
     node.handle_signals()
+    # what start-up made (modules, kernels, rclpy) is never garbage: frozen, a full collection in a run
+    # scans only the run's objects (a pause of milliseconds otherwise)
+    gc.collect()
+    gc.freeze()
     return node
 
 
