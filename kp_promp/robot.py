@@ -221,11 +221,10 @@ class PandaModel:
         q, dq = self._check(q), self._check(dq, "dq")
         frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         pin.forwardKinematics(self.model, self.data, q, dq, np.zeros(self.nq))
-        pin.updateFramePlacements(self.model, self.data)
+        placement = pin.updateFramePlacement(self.model, self.data, self.ee_id).homogeneous  # the one frame needed
         jacobian = pin.computeFrameJacobian(self.model, self.data, q, self.ee_id, frame)
         bias = pin.getFrameClassicalAcceleration(self.model, self.data, self.ee_id, frame).vector
-        placement = self.data.oMf[self.ee_id]
-        return placement.translation.copy(), placement.rotation.copy(), jacobian.copy(), np.array(bias)
+        return placement[:3, 3].copy(), placement[:3, :3].copy(), jacobian.copy(), np.array(bias)
 
     def inverse_dynamics(self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, gravity: bool = False) -> NDArray:
         """Joint torques ``M(q) ddq + C(q, dq) dq (+ g(q))`` by RNEA, shape (7,).

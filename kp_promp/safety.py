@@ -79,11 +79,18 @@ class TorqueGuard:
         return (limits.position_lower - STATE_POSITION_MARGIN, limits.position_upper + STATE_POSITION_MARGIN,
                 STATE_VELOCITY_FACTOR * limits.velocity)
 
+    @cached_property
+    def _saturation(self) -> tuple[NDArray, NDArray, float, NDArray]:
+        """Lower and upper torques (7,), the largest change per cycle (Nm) and the zero torque of :meth:`apply`."""
+        return -self.limits.torque, self.limits.torque, self.limits.torque_rate * self.dt, \
+            np.zeros_like(self.limits.torque)
+
     def check_state(self, q: NDArray, dq: NDArray, dt: float) -> str | None:
         """The reason not to command from this joint state (7,), (7,), or None."""
         lower, upper, speed = self._plausible
         # one pass for the 1 kHz loop: comparisons with NaN are false, so this also refuses them
-        if np.all((lower <= q) & (q <= upper)) and np.all(np.abs(dq) <= speed) and math.isfinite(dt):
+        # (the arrays' .all(): np.all costs twice as much on (7,) arrays)
+        if (lower <= q).all() and (q <= upper).all() and (np.abs(dq) <= speed).all() and math.isfinite(dt):
             return None
         reason = self.check_inputs(q=q, dq=dq, dt=dt)
         if reason is not None:
@@ -98,12 +105,12 @@ class TorqueGuard:
         The first command is rate-limited from zero, the torque of a robot that only
         compensates gravity.
         """
-        if not np.all(np.isfinite(torque)):
+        if not np.isfinite(torque).all():
             return None, "non-finite torque computed"
-        previous = np.zeros_like(self.limits.torque) if self.previous is None else self.previous
-        step = self.limits.torque_rate * self.dt
+        lower, upper, step, zero = self._saturation
+        previous = zero if self.previous is None else self.previous
         # np.minimum/np.maximum: np.clip costs several times more on (7,) arrays in the 1 kHz loop
-        saturated = np.minimum(np.maximum(torque, -self.limits.torque), self.limits.torque)
+        saturated = np.minimum(np.maximum(torque, lower), upper)
         limited = np.minimum(np.maximum(saturated, previous - step), previous + step)
         self.previous = limited
         return limited.copy(), None

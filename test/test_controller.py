@@ -395,3 +395,94 @@ def test_the_start_configuration_selects_the_component_of_its_box():
         controller = SkillController(model)
         controller.start(MODE_STARTS[mode], np.zeros(7), {"drill": drill_pose(0.5, -0.3, 0.3)})
         np.testing.assert_allclose(controller.weights.mean[12:15], MODE_BOXES[mode], atol=5e-3)
+
+
+def compiled_kernels():
+    from kp_promp import kernels
+    if not kernels.warm_up():
+        pytest.skip("numba is not installed (or KP_PROMP_NUMBA=0): the numpy cycle runs")
+
+
+#: The compiled cycle against the numpy one on the same states. Both do the same arithmetic in another
+#: order (loops instead of BLAS, Cholesky in the kernel instead of LAPACK's), so they differ by rounding
+#: amplified by the conditioning of the 6 x 6 and 7 x 7 solves (task weights 1e2 against 1e-3): measured
+#: at most 1.4e-11 Nm over these runs, 3e-16 m in the references. The bounds leave a factor of about 70
+#: (1e-9 Nm, the replays' TORQUE_ROUNDING) and catch any real difference (a torque-rate step is 1 Nm).
+COMPILED_TORQUE_TOLERANCE = 1e-9  # Nm
+COMPILED_POSITION_TOLERANCE = 1e-12  # m, and of the quaternions
+
+
+@pytest.mark.parametrize("setting", ["fixed timing", "phase slowing and a payload", "re-timing, pushed"])
+def test_the_compiled_cycle_equals_the_numpy_cycle(model, setting):
+    compiled_kernels()
+    robot = PandaModel()
+    gains = ControllerGains(phase_slowing_distance=1.0, payload_mass=1.0) if setting.startswith("phase") \
+        else ControllerGains()
+    retiming = setting.startswith("re-timing")
+    numpy_cycle = SkillController(model, gains, robot=robot, retiming=retiming)
+    compiled_cycle = SkillController(model, gains, robot=robot, retiming=retiming, compiled=True)
+    assert compiled_cycle.compiled and not numpy_cycle.compiled
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    for controller in (numpy_cycle, compiled_cycle):
+        controller.start(q, dq, {"drill": drill_pose(0.5, -0.3, 0.3)})
+    holds = 0
+    for i in range(30000):  # up to the grasp and through half its dwell (a hold)
+        if i == 1000:
+            for controller in (numpy_cycle, compiled_cycle):
+                controller.set_frames({"drill": drill_pose(0.54, -0.28, 0.3)})
+        expected, result = numpy_cycle.step(q, dq, 0.001, gripper_width=0.04), compiled_cycle.step(q, dq, 0.001, 0.04)
+        assert (result.phase, result.events, result.done, result.retimed) == \
+            (expected.phase, expected.events, expected.done, expected.retimed), i
+        np.testing.assert_allclose(result.torque, expected.torque, rtol=0, atol=COMPILED_TORQUE_TOLERANCE)
+        for name in ("reference_position", "planned_position", "reference_orientation"):
+            np.testing.assert_allclose(getattr(result, name), getattr(expected, name), rtol=0,
+                                       atol=COMPILED_POSITION_TOLERANCE, err_msg=name)
+        holds += numpy_cycle._hold
+        ddq = robot.forward_dynamics(q, dq, expected.torque)
+        dq = dq + ddq * 0.001
+        q = q + dq * 0.001
+        if holds == 500:
+            break
+    assert holds == 500  # the grasp's dwell ran too
+    assert compiled_cycle.retimings == numpy_cycle.retimings == (1 if retiming else 0)
+
+
+def test_the_compiled_kernels_equal_their_numpy_references_on_random_inputs():
+    compiled_kernels()
+    from kp_promp import kernels
+    from kp_promp.linalg import solve_spd
+    rng = np.random.default_rng(5)
+    tracker, weights, basis = tracker_and_weights([1e-4, 1e-2, 1e-6, 1e-4])
+    for _ in range(20):
+        factor = rng.normal(size=(weights.mean.size,) * 2) * 10.0 ** rng.uniform(-4, -1)
+        random_weights = Gaussian(weights.mean + rng.normal(size=weights.mean.size) * 0.01,
+                                  factor @ factor.T + 1e-8 * np.eye(weights.mean.size))
+        t, y, yd = rng.uniform(0, basis.duration), rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.1
+        hold, rate = bool(rng.integers(2)), (rng.uniform(0.2, 1.0), rng.normal()) if rng.integers(2) else None
+        expected = tracker.command(random_weights, t, y, yd, hold, rate=rate)
+        result = tracker.command(random_weights, t, y, yd, hold, rate=rate, compiled=True)
+        for name in ("acceleration", "reference", "reference_velocity", "prior_reference"):
+            want = getattr(expected, name)
+            np.testing.assert_allclose(getattr(result, name), want, rtol=1e-12,
+                                       atol=1e-12 * max(1.0, np.abs(want).max()), err_msg=name)
+    # the solve: Cholesky, and LU where the matrix is not positive definite, as kp_promp.linalg.solve_spd
+    for matrix in (np.diag([2.0, 1.0, 3.0]) + 0.1, np.diag([2.0, -1.0, 3.0]) + 0.1):
+        rhs = rng.normal(size=(3, 2))
+        np.testing.assert_allclose(kernels._kernels["_solve_spd"](matrix, rhs), solve_spd(matrix, rhs), rtol=1e-13)
+    for _ in range(20):
+        rotation = quat.to_matrix(quat.exp(rng.normal(size=3) * 2.0))
+        np.testing.assert_allclose(kernels._kernels["_quat_from_matrix"](rotation), quat.from_matrix(rotation),
+                                   rtol=0, atol=1e-15)
+
+
+def test_without_numba_the_compiled_cycle_is_the_numpy_one():
+    """``KP_PROMP_NUMBA=0`` (or numba missing): ``compiled=True`` runs numpy and says so."""
+    import os
+    import subprocess
+    import sys
+    script = ("from synthetic import demo_set; from kp_promp.model import learn; from kp_promp.skill import "
+              "SkillController; print(SkillController(learn(demo_set(0, 4), 0.15, 2.0), compiled=True).compiled)")
+    env = dict(os.environ, KP_PROMP_NUMBA="0")
+    output = subprocess.run([sys.executable, "-c", script], env=env, cwd=os.path.dirname(__file__), check=True,
+                            capture_output=True, text=True).stdout
+    assert output.strip() == "False"
