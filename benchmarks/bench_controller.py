@@ -163,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
         times = tight["compiled" if compiled else "numpy"] = tight_loop(model, robot, compiled)
         print(f"  {'compiled' if compiled else 'numpy':8s} cycle wall {percentiles(times['wall'])}; "
               f"CPU p50 {np.percentile(times['cpu'], 50):6.1f}, p99 {np.percentile(times['cpu'], 99):6.1f} us")
-    print(f"  compiled / numpy cycle CPU time: p50 {np.median(tight['compiled']['cpu']) / np.median(tight['numpy']['cpu']):.2f}"
-          f"; fusion per pose (inline, numpy): {percentiles(tight['numpy']['fusion'])}")
+    ratio = np.median(tight["compiled"]["cpu"]) / np.median(tight["numpy"]["cpu"])
+    print(f"  compiled / numpy cycle CPU time: p50 {ratio:.2f}; fusion per pose (inline, numpy): "
+          f"{percentiles(tight['numpy']['fusion'])}")
     runs = {name: [] for name in VARIANTS}
     for _ in range(args.rounds):
         for name, setting in VARIANTS.items():

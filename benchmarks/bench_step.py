@@ -15,14 +15,17 @@ alternating with the working tree ``--rounds`` times so that both see the same l
 prints its per-cycle mean, p50 and p99 and the ratio of the means. The times are the thread's
 CPU time (``time.thread_time``), which other processes on a loaded machine add little to
 (unlike the wall clock, where being descheduled counts), and of each the lowest of the rounds.
-Without ``--against`` only the working tree runs.
+Without ``--against`` only the working tree runs. ``--compiled`` runs the cycle on the compiled
+kernels (``SkillController(compiled=True)``, what ``kp_controller`` runs) in every revision that has
+them; the others run their numpy cycle.
 
-Run: ``.venv/bin/python benchmarks/bench_step.py [--against main] [--cycles 3000] [--rounds 3]``
+Run: ``.venv/bin/python benchmarks/bench_step.py [--against main] [--compiled] [--cycles 3000] [--rounds 3]``
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import subprocess
@@ -40,8 +43,11 @@ SETTINGS = ("fixed timing", "phase slowing", "re-timing, pushed")
 PUSH_CYCLE = 1000
 
 
-def measure(cycles: int) -> dict[str, list[float]]:
-    """CPU times (s, this thread's) of ``cycles`` steps in each setting, with the kp_promp found on the path."""
+def measure(cycles: int, compiled: bool = False) -> dict[str, list[float]]:
+    """CPU times (s, this thread's) of ``cycles`` steps in each setting, with the kp_promp found on the path.
+
+    ``compiled``: ``SkillController(compiled=True)`` where that revision has it (kernels warmed up first).
+    """
     sys.path.insert(0, str(ROOT / "test"))
     from synthetic import demo_set, drill_pose
 
@@ -52,10 +58,11 @@ def measure(cycles: int) -> dict[str, list[float]]:
 
     _blas = single_threaded_blas()  # noqa: F841
     model, robot = learn(demo_set(0, 8), 0.15, 2.0), PandaModel()
+    options = {"compiled": True} if compiled and "compiled" in inspect.signature(SkillController).parameters else {}
     times = {}
     for name in SETTINGS:
         gains = ControllerGains(phase_slowing_distance=1.0 if name == "phase slowing" else 0.0)
-        controller = SkillController(model, gains, robot=robot, retiming=name.startswith("re-timing"))
+        controller = SkillController(model, gains, robot=robot, retiming=name.startswith("re-timing"), **options)
         q, dq, dt = READY_CONFIGURATION.copy(), np.zeros(7), 0.001
         controller.start(q, dq, {"drill": drill_pose(0.5, -0.3, 0.3)})
         spent = []
@@ -72,13 +79,13 @@ def measure(cycles: int) -> dict[str, list[float]]:
     return times
 
 
-def run_tree(source: Path | None, cycles: int) -> dict[str, list[float]]:
+def run_tree(source: Path | None, cycles: int, compiled: bool) -> dict[str, list[float]]:
     """:func:`measure` in a subprocess, on the kp_promp of ``source`` (None: the working tree)."""
     env = dict(os.environ)
     if source is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(source), env.get("PYTHONPATH", "")])
-    output = subprocess.run([sys.executable, __file__, "--measure", str(cycles)], env=env, check=True,
-                            capture_output=True, text=True).stdout
+    output = subprocess.run([sys.executable, __file__, "--measure", str(cycles)] + ["--compiled"] * compiled,
+                            env=env, check=True, capture_output=True, text=True).stdout
     return json.loads(output.strip().splitlines()[-1])
 
 
@@ -102,10 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--against", help="git revision to compare with (e.g. main)")
     parser.add_argument("--cycles", type=int, default=3000)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--compiled", action="store_true",
+                        help="SkillController(compiled=True) where the revision has it (the working tree)")
     parser.add_argument("--measure", type=int, help=argparse.SUPPRESS)  # the subprocess's part
     args = parser.parse_args(argv)
     if args.measure is not None:
-        print(json.dumps(measure(args.measure)))
+        print(json.dumps(measure(args.measure, args.compiled)))
         return 0
     print(f"load average before: {os.getloadavg()[0]:.2f} ({os.cpu_count()} CPUs); {args.cycles} cycles, "
           f"{args.rounds} rounds")
@@ -118,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         rounds = {label: [] for label in trees}
         for _ in range(args.rounds):
             for label, source in trees.items():
-                rounds[label].append(run_tree(source, args.cycles))
+                rounds[label].append(run_tree(source, args.cycles, args.compiled))
     print(f"load average after: {os.getloadavg()[0]:.2f}")
     for name in SETTINGS:
         results = {label: summary(rounds[label], name) for label in trees}

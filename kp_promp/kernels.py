@@ -380,7 +380,7 @@ def rest_ratios(h: NDArray, weights: NDArray, delta: NDArray, start: NDArray, v_
 
 @_compiled
 def _solve_spd(a, b):  # pragma: no cover - compiled
-    """:func:`kp_promp.linalg.solve_spd` for ``b`` (n, m): Cholesky on the upper triangle (as LAPACK's dposv), else LU."""
+    """:func:`kp_promp.linalg.solve_spd` for ``b`` (n, m): Cholesky on the upper triangle (as dposv), else LU."""
     n, m = b.shape
     lower = np.zeros((n, n))
     for j in range(n):
@@ -412,7 +412,7 @@ def _solve_spd(a, b):  # pragma: no cover - compiled
 
 @_holds_the_lock
 def _tracking_command(rows, mean, covariance, y, yd, noise, design, gain_rows, gain_bounds):  # pragma: no cover
-    """:meth:`kp_promp.controller.TrajectoryTracker.command` on the rows (3, B) of ``Phi`` (3, d, B d) = rows kron I_d."""
+    """:meth:`kp_promp.controller.TrajectoryTracker.command` on the rows (3, B): ``Phi`` (3, d, B d) = rows kron I_d."""
     d = y.shape[0]
     n_basis = rows.shape[1]
     prior = np.zeros(3 * d)
@@ -425,12 +425,12 @@ def _tracking_command(rows, mean, covariance, y, yd, noise, design, gain_rows, g
     # Sigma_w H^T (B d, 2d), then (Phi, Phid, Phidd) Sigma_w H^T (3d, 2d)
     sigma_ht = np.zeros((n_basis * d, 2 * d))
     for r in range(n_basis * d):
-        for l in range(2):
+        for k in range(2):
             for j in range(d):
                 total = 0.0
                 for b in range(n_basis):
-                    total += covariance[r, b * d + j] * rows[l, b]
-                sigma_ht[r, l * d + j] = total
+                    total += covariance[r, b * d + j] * rows[k, b]
+                sigma_ht[r, k * d + j] = total
     projected = np.zeros((3 * d, 2 * d))
     for k in range(3):
         for i in range(d):
