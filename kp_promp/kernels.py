@@ -12,7 +12,7 @@ The control cycle (:meth:`kp_promp.skill.SkillController.step` with ``compiled=T
 conditioning and bounded gains of eq. 7-9 (:meth:`kp_promp.controller.TrajectoryTracker.command`),
 the orientation target and eq. 10, and the joint-space composition with its safety bounds
 (``SkillController._compose``) are three kernels, about a hundred small numpy calls in all
-(measured: the cycle's CPU time falls to about a third, see ``benchmarks/bench_controller.py``).
+(measured: the cycle's CPU time falls to 0.36-0.49 of numpy's, ``benchmarks/bench_step.py --compiled``).
 These keep the interpreter lock: a kernel that released it would hand it to a waiting worker
 thread, and the cycle would wait for it back (up to the 5 ms switch interval).
 

@@ -59,6 +59,10 @@ a running computation is superseded, never queued) and the cycle after the resul
 published uses it. Without it (the default, deterministic for tests and replays) the
 update is computed in ``set_frames`` itself. :meth:`SkillController.hand_over` takes an
 update computed elsewhere (:meth:`SkillController.replan`).
+
+Compiled cycle: with ``compiled=True`` steps 3-4 (eq. 7-10 and the composition with its bounds) run
+on the kernels of :mod:`kp_promp.kernels`, the numpy code here and in :mod:`kp_promp.controller`
+staying the reference (the same to rounding); ``kp_controller`` runs it.
 """
 
 from __future__ import annotations
@@ -300,9 +304,9 @@ class SkillController:
         Compute new fusions and timings on a worker thread (call :meth:`close` at the end).
     compiled : bool
         Run the cycle on the compiled kernels of :mod:`kp_promp.kernels` (equal to the numpy
-        cycle to rounding, about three times faster): compiles them here (:func:`kp_promp.kernels.warm_up`,
-        seconds the first time, then from numba's cache) and keeps numpy when numba is missing
-        or ``KP_PROMP_NUMBA=0``; ``compiled`` then tells which runs.
+        cycle to rounding, 2 to 2.8 times less CPU time per cycle): compiles them here
+        (:func:`kp_promp.kernels.warm_up`, a minute the first time, then seconds from numba's cache)
+        and keeps numpy when numba is missing or ``KP_PROMP_NUMBA=0``; ``compiled`` then tells which runs.
     """
 
     def __init__(self, model: SkillModel, gains: ControllerGains = ControllerGains(), robot: PandaModel | None = None,

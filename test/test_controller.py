@@ -258,8 +258,12 @@ def test_torque_guard_saturates_rate_limits_and_refuses_nan():
     assert guard.check_state(READY_CONFIGURATION, np.zeros(7), np.nan) == "non-finite dt"
 
 
-def test_skill_refuses_non_finite_state(model):
-    controller = SkillController(model)
+@pytest.mark.parametrize("compiled", [False, True])
+def test_skill_refuses_non_finite_state(model, compiled):
+    if compiled:
+        compiled_kernels()
+    controller = SkillController(model, compiled=compiled)
+    assert controller.compiled == compiled
     assert controller.step(READY_CONFIGURATION, np.zeros(7)).reason == "not started"
     controller.start(READY_CONFIGURATION, np.zeros(7), {"drill": drill_pose(0.5, -0.3, 0.0)})
     bad = READY_CONFIGURATION.copy()
