@@ -11,6 +11,7 @@ environment whole.
 """
 
 import fcntl
+import hashlib
 import os
 import random
 import tempfile
@@ -62,6 +63,21 @@ def pytest_collection_modifyitems(config, items):
         name = item.path.name
         return LONG_MODULES.index(name) if name in LONG_MODULES else len(LONG_MODULES)
     items.sort(key=rank)  # stable: the order within a module, and of the other modules, is kept
+
+
+def pytest_sessionstart(session):
+    """Compile the numba kernels (kp_promp.kernels) into numba's cache once, before any node starts.
+
+    kp_controller compiles them before it subscribes: from the cache that takes seconds, but after a
+    change of kp_promp/kernels.py (or in a fresh clone) a minute or more on a loaded machine, longer
+    than the tests wait for a node. One process of this tree compiles (a lock file), the others
+    (xdist's workers) then load the cache.
+    """
+    from kp_promp import kernels
+    tree = hashlib.sha1(os.path.abspath(kernels.__file__).encode()).hexdigest()[:12]
+    with open(os.path.join(tempfile.gettempdir(), f"kp_promp_numba_warm_up_{tree}.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        kernels.warm_up()
 
 
 def pytest_unconfigure(config):
