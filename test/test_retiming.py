@@ -275,7 +275,10 @@ def test_a_retiming_running_when_the_next_pose_arrives_is_superseded(model, robo
         controller.step(q, dq, 0.001)
         reference = SkillController(model, robot=robot, retiming=False)
         reference.start(q, dq, {"drill": START_DRILL})
-        np.testing.assert_array_equal(controller.weights.mean, reference.replan({"drill": second}).weights.mean)
+        # the worker fuses with the compiled kernels (test/conftest.py warms them up), replan with numpy:
+        # the same to rounding (test_the_compiled_fusion_equals_the_numpy_one), the first pose's centimetres away
+        np.testing.assert_allclose(controller.weights.mean, reference.replan({"drill": second}).weights.mean,
+                                   rtol=1e-12, atol=1e-12)
         assert len(controller.plan.links) == 2, "the second pose's re-timing is in force"
     finally:
         controller.close()
