@@ -1,13 +1,19 @@
 """The control phase (eq. 7-10): double integrator, closed loop on the Pinocchio Panda, safety."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from synthetic import GRASP_IN_DRILL, demo_set, drill_pose
 
+from kp_promp import kernels
 from kp_promp import quaternion as quat
 from kp_promp.basis import OptimalBasis
 from kp_promp.controller import TrajectoryTracker
 from kp_promp.distribution import Gaussian
+from kp_promp.linalg import solve_spd
 from kp_promp.model import learn
 from kp_promp.orientation import OrientationGaussian, angular_velocity_command
 from kp_promp.robot import READY_CONFIGURATION, PandaModel, panda_limits
@@ -258,6 +264,12 @@ def test_torque_guard_saturates_rate_limits_and_refuses_nan():
     assert guard.check_state(READY_CONFIGURATION, np.zeros(7), np.nan) == "non-finite dt"
 
 
+def compiled_kernels():
+    """Skip unless the numba kernels of the compiled cycle are ready."""
+    if not kernels.warm_up():
+        pytest.skip("numba is not installed (or KP_PROMP_NUMBA=0): the numpy cycle runs")
+
+
 @pytest.mark.parametrize("compiled", [False, True])
 def test_skill_refuses_non_finite_state(model, compiled):
     if compiled:
@@ -401,12 +413,6 @@ def test_the_start_configuration_selects_the_component_of_its_box():
         np.testing.assert_allclose(controller.weights.mean[12:15], MODE_BOXES[mode], atol=5e-3)
 
 
-def compiled_kernels():
-    from kp_promp import kernels
-    if not kernels.warm_up():
-        pytest.skip("numba is not installed (or KP_PROMP_NUMBA=0): the numpy cycle runs")
-
-
 #: The compiled cycle against the numpy one on the same states. Both do the same arithmetic in another
 #: order (loops instead of BLAS, Cholesky in the kernel instead of LAPACK's), so they differ by rounding
 #: amplified by the conditioning of the 6 x 6 and 7 x 7 solves (task weights 1e2 against 1e-3): measured
@@ -453,8 +459,6 @@ def test_the_compiled_cycle_equals_the_numpy_cycle(model, setting):
 
 def test_the_compiled_kernels_equal_their_numpy_references_on_random_inputs():
     compiled_kernels()
-    from kp_promp import kernels
-    from kp_promp.linalg import solve_spd
     rng = np.random.default_rng(5)
     tracker, weights, basis = tracker_and_weights([1e-4, 1e-2, 1e-6, 1e-4])
     for _ in range(20):
@@ -481,9 +485,6 @@ def test_the_compiled_kernels_equal_their_numpy_references_on_random_inputs():
 
 def test_without_numba_the_compiled_cycle_is_the_numpy_one():
     """``KP_PROMP_NUMBA=0`` (or numba missing): ``compiled=True`` runs numpy and says so."""
-    import os
-    import subprocess
-    import sys
     script = ("from synthetic import demo_set; from kp_promp.model import learn; from kp_promp.skill import "
               "SkillController; print(SkillController(learn(demo_set(0, 4), 0.15, 2.0), compiled=True).compiled)")
     env = dict(os.environ, KP_PROMP_NUMBA="0")
