@@ -21,6 +21,8 @@ of ``SkillController(compiled=False)`` (the reference), ``compiled`` that of
    - ``numpy, background``: ``SkillController(background=True)``: ``set_frames`` only submits
      the pose, a worker thread fuses (with the compiled fusion kernels) and the cycle swaps
      the result in at its start;
+   - ``compiled, inline``: ``kp_controller``'s default (``background_fusion`` off): the compiled
+     cycle, the numpy fusion in the pose callback;
    - ``compiled, background``, and the same with re-timing on;
    - ``compiled, background, spin``: paced by sleeping until 200 us before the period, then
      spinning (a diagnostic: how much of the cycle's time is the wake-up from sleep).
@@ -67,7 +69,7 @@ CAMERA_EVERY = 33  # 30 Hz at 1 kHz
 SPIN = 2e-4  # s before the period that the spinning variant stops sleeping
 #: name: (compiled, background, re-timing, spin)
 VARIANTS = {"numpy, inline": (False, False, False, False), "numpy, background": (False, True, False, False),
-            "compiled, background": (True, True, False, False),
+            "compiled, inline": (True, False, False, False), "compiled, background": (True, True, False, False),
             "compiled, background, re-timing": (True, True, True, False),
             "compiled, background, spin": (True, True, False, True)}
 START = {"drill": drill_pose(0.5, -0.3, 0.3)}
