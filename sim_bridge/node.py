@@ -141,7 +141,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from kp_promp.ros.common import ThrottledLog, run_node
-from kp_promp.ros.dedicated import DedicatedSubscription
+from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic
 from kp_promp.ros.parameters import Spec, declare_parameters
 from sim_bridge.camera import CameraConfig
 from sim_bridge.plate_pushing import DRAG_DURATION, PlatePushingScene
@@ -276,8 +276,8 @@ class SimBridgeNode(Node):
         self._next_truth = 0.0
         self._divergences = 0  # of the scene's, reported so far
         # the 1 kHz path on a thread of its own (kp_promp.ros.dedicated); _on_command takes the lock itself
-        self._commands = DedicatedSubscription(self, Float64MultiArray, "effort_controller/commands", self._on_command,
-                                               _RELIABLE)
+        self._commands = DedicatedSubscriptions(
+            self, [Topic(Float64MultiArray, "effort_controller/commands", self._on_command, _RELIABLE)])
         self.create_subscription(WrenchStamped, "sim/hand_wrench", self._on_wrench, _RELIABLE)
         self.create_subscription(PointStamped, "sim/plate_pushing/drag", self._on_plate_drag, _RELIABLE)
         self.create_service(SetBool, "gripper/command", self._on_gripper)

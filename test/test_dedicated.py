@@ -8,7 +8,7 @@ from rclpy.context import Context
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int64
 
-from kp_promp.ros.dedicated import DedicatedSubscription, serialized
+from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic, serialized
 
 TIMEOUT = 30.0  # s, a hang guard: each wait ends on the event it waits for
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)  # none lost
@@ -58,9 +58,9 @@ def publish_until_matched(ros, subscription, topic: str):
 
 def test_every_message_arrives_in_order_on_its_thread_with_the_names_resolved(ros, node):
     received = Received()
-    subscription = DedicatedSubscription(node, Int64, "counts", received, RELIABLE)
+    subscription = DedicatedSubscriptions(node, [Topic(Int64, "counts", received, RELIABLE)])
     try:
-        assert subscription.topic_name == "/robot1/renamed"  # the namespace and the remapping, as rcl does
+        assert subscription.topic_names == ("/robot1/renamed",)  # the namespace and the remapping, as rcl does
         publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
         for value in range(200):
             publisher.publish(Int64(data=value))
@@ -73,7 +73,7 @@ def test_every_message_arrives_in_order_on_its_thread_with_the_names_resolved(ro
 
 def test_a_failing_callback_is_logged_and_the_next_message_still_arrives(ros, node):
     received = Received(fail_on=1)
-    subscription = DedicatedSubscription(node, Int64, "counts", received, RELIABLE)
+    subscription = DedicatedSubscriptions(node, [Topic(Int64, "counts", received, RELIABLE)])
     try:
         publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
         for value in range(3):
@@ -87,7 +87,7 @@ def test_a_failing_callback_is_logged_and_the_next_message_still_arrives(ros, no
 def test_the_callback_holds_the_lock_that_the_executor_callbacks_hold(ros, node):
     lock = threading.Lock()
     received = Received(lock=lock)
-    subscription = DedicatedSubscription(node, Int64, "counts", received, RELIABLE, lock=lock)
+    subscription = DedicatedSubscriptions(node, [Topic(Int64, "counts", received, RELIABLE)], lock)
     try:
         publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
         with lock:  # while another callback runs, none is delivered
@@ -104,15 +104,54 @@ def test_the_callback_holds_the_lock_that_the_executor_callbacks_hold(ros, node)
 
 
 def test_destroy_and_shutdown_end_the_thread(ros, node):
-    subscription = DedicatedSubscription(node, Int64, "counts", Received(), RELIABLE)
+    subscription = DedicatedSubscriptions(node, [Topic(Int64, "counts", Received(), RELIABLE)])
     publisher = publish_until_matched(ros, subscription, "/robot1/renamed")
     subscription.destroy()
     assert not subscription._thread.is_alive()
     assert ros.spin_until(lambda: publisher.get_subscription_count() == 0, TIMEOUT)
     subscription.destroy()  # idempotent
 
-    other = DedicatedSubscription(node, Int64, "counts", Received(), RELIABLE)
+    other = DedicatedSubscriptions(node, [Topic(Int64, "counts", Received(), RELIABLE)])
     rclpy.shutdown(context=node.context)  # as rclpy's signal handler or run_node does
     other._thread.join(TIMEOUT)
     assert not other._thread.is_alive()
     other.destroy()
+
+
+def test_a_pending_message_of_an_earlier_topic_is_taken_first(ros, node):
+    """Priorities: held in the callback of the first message, the thread finds two of the later topic
+    and one of the earlier one (published last) pending; it takes the earlier topic's first."""
+    order, entered, release = [], threading.Event(), threading.Event()
+
+    def hold_first(topic: str):
+        def callback(message: Int64) -> None:
+            order.append((topic, message.data))
+            if len(order) == 1:
+                entered.set()
+                assert release.wait(TIMEOUT)
+        return callback
+
+    subscriptions = DedicatedSubscriptions(node, [Topic(Int64, "poses", hold_first("poses"), RELIABLE),
+                                                  Topic(Int64, "states", hold_first("states"), RELIABLE)])
+    try:
+        seen = {"/robot1/poses": [], "/robot1/states": []}  # what this process's own subscribers got
+        publishers = {}
+        for topic in seen:
+            ros.node.create_subscription(Int64, topic, lambda m, t=topic: seen[t].append(m.data), RELIABLE)
+            publishers[topic] = ros.node.create_publisher(Int64, topic, RELIABLE)
+        assert ros.spin_until(lambda: all(p.get_subscription_count() == 2 for p in publishers.values())
+                              and subscriptions.get_publisher_count(0) == subscriptions.get_publisher_count(1) == 1,
+                              TIMEOUT)
+        publishers["/robot1/states"].publish(Int64(data=0))
+        assert entered.wait(TIMEOUT)  # the thread is inside the callback of state 0
+        publishers["/robot1/states"].publish(Int64(data=1))
+        publishers["/robot1/states"].publish(Int64(data=2))
+        publishers["/robot1/poses"].publish(Int64(data=3))
+        assert ros.spin_until(lambda: seen["/robot1/poses"] == [3] and len(seen["/robot1/states"]) == 3, TIMEOUT)
+        ros.spin_for(0.2)  # (delivered here; a margin for the other subscription of the same publishers)
+        release.set()
+        assert ros.spin_until(lambda: len(order) == 4, TIMEOUT)
+        assert order == [("states", 0), ("poses", 3), ("states", 1), ("states", 2)]
+    finally:
+        release.set()
+        subscriptions.destroy()

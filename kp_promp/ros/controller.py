@@ -128,7 +128,7 @@ from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
 from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
                                  pose_to_msg, run_node, stamp_seconds)
-from kp_promp.ros.dedicated import DedicatedSubscription, serialized
+from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic, serialized
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
@@ -246,8 +246,9 @@ class ControllerNode(Node):
     def __init__(self, context: Context | None = None):
         """``context``: rclpy's context of the node (None: the global one), e.g. a test's own."""
         super().__init__("kp_controller", context=context)
-        # joint states arrive on a thread of their own (the 1 kHz path, kp_promp.ros.dedicated); every other
-        # callback holds this lock as they do, so that the node's state is only ever touched by one at a time
+        # joint states and object poses arrive on a thread of their own (the 1 kHz path, kp_promp.ros.dedicated);
+        # every other callback holds this lock as they do, so that the node's state is only ever touched by one at
+        # a time
         self._callback_lock = threading.RLock()
         locked = functools.partial(serialized, self._callback_lock)
         declare_parameters(self, PARAMETER_SPECS, on_set=locked(self._check_change))
@@ -294,10 +295,6 @@ class ControllerNode(Node):
         self._gripper_name = self.resolve_service_name("gripper/command")
         self._model_topic = self.create_subscription(String, value("model_topic"), locked(self._on_model),
                                                      LATCHED).topic_name
-        self._pose_topics = {name: self.create_subscription(PoseStamped, f"{name}/pose",
-                                                            locked(lambda m, n=name: self._on_pose(n, m)),
-                                                            SENSOR).topic_name
-                             for name in self._frames}
         self.create_service(Trigger, "~/start", locked(self._on_start))
         self.create_service(Trigger, "~/stop", locked(self._on_stop))
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # not sim time: a waiting lockstep sim's clock stands still
@@ -305,9 +302,13 @@ class ControllerNode(Node):
         self._stop_timer = self.create_timer(self._period, locked(self._on_stop_timer), clock=steady, autostart=False)
         self._signal_guard = self.create_guard_condition(locked(self._on_signal))
         self.add_post_set_parameters_callback(locked(self._on_parameters_set))
-        self._joint_states = DedicatedSubscription(self, JointState, "joint_states", self._on_joint_state, RELIABLE,
-                                                   lock=self._callback_lock)
-        self._joint_topic = self._joint_states.topic_name
+        # the poses first: one that came before a joint state is fused before that state's cycle
+        topics = [Topic(PoseStamped, f"{name}/pose", functools.partial(self._on_pose, name), SENSOR)
+                  for name in self._frames]
+        self._dedicated = DedicatedSubscriptions(
+            self, [*topics, Topic(JointState, "joint_states", self._on_joint_state, RELIABLE)], self._callback_lock)
+        *pose_topics, self._joint_topic = self._dedicated.topic_names
+        self._pose_topics = dict(zip(self._frames, pose_topics))
         self.get_logger().info(f"waiting for a model on {self._model_topic}, joint states on {self._joint_topic} "
                                "and object poses; call ~/start")
 
@@ -619,7 +620,7 @@ class ControllerNode(Node):
         rclpy.try_shutdown(context=self.context)
 
     def close(self) -> None:
-        self._joint_states.destroy()
+        self._dedicated.destroy()
         for signum, handler in self._previous_handlers.items():
             signal.signal(signum, handler)
         self._previous_handlers = {}
