@@ -95,6 +95,11 @@ compiled at start-up) instead of in the pose callback. The control cycle runs on
 kernels of :mod:`kp_promp.kernels` (``SkillController(compiled=True)``, warmed up before the node
 subscribes; ``KP_PROMP_NUMBA=0`` keeps numpy), and the executable freezes its start-up objects for
 the garbage collector.
+
+Threads (docs/design.md, "Threads of the 1 kHz path"): object poses and joint states are taken by
+a thread of their own (:class:`kp_promp.ros.dedicated.DedicatedSubscriptions`, the poses first, so
+that a pose that came before a state is fused before its cycle); the executor runs every other
+callback; all of them hold one lock.
 """
 
 from __future__ import annotations
