@@ -68,7 +68,8 @@ def main() -> int:
             raise RuntimeError("no control stats from sim_bridge within 60 s")
         runs, deadline = [], time.monotonic() + args.seconds
         while True:
-            if not client.spin_until(lambda: client.call(Trigger, "/kp_controller/start").success, 60.0):
+            # (the first start of a fresh install compiles the numba kernels before the services exist: ~20 s)
+            if not client.spin_until(lambda: client.call(Trigger, "/kp_controller/start", timeout=60.0).success, 60.0):
                 raise RuntimeError("kp_controller did not start within 60 s")
             begin, count = time.time(), len(ends)
             client.spin_until(lambda: len(ends) > count or time.monotonic() > deadline, args.seconds + 60)
