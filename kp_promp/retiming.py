@@ -252,10 +252,11 @@ def retime_rest(start: ArrayLike, keys: ArrayLike, v_max: ArrayLike, a_max: Arra
     feasible = feasible and bool(np.all(np.abs(start[1]) <= v_max) and np.all(np.abs(start[2]) <= a_max))
     if first < n_seg:  # rest to rest from the first rest knot on, as offline
         checkpoint()
-        later = time_optimal_timing(keys[first - 1:], v_max, a_max, rest_knots=[k - first + 1 for k in rest[1:]],
+        # point j of this run is knot first + j (keys[first - 1 + j])
+        later = time_optimal_timing(keys[first - 1:], v_max, a_max, rest_knots=[k - first for k in rest[1:]],
                                     dwell=dwell, stop_tolerance=stop_tolerance)
         h[first:] = later.durations
-        rest = tuple(sorted(set(rest) | {k + first - 1 for k in later.rest_knots}))
+        rest = tuple(sorted(set(rest) | {k + first for k in later.rest_knots}))
     return RestTiming(h, rest, feasible, peak)
 
 

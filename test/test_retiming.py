@@ -140,6 +140,27 @@ def test_the_retimed_rest_meets_the_limits_exactly_where_the_fixed_timing_breaks
     np.testing.assert_allclose(basis.rows_at(0.0) @ w, start, atol=1e-12)  # from the switch state
 
 
+def test_the_runs_after_the_first_rest_knot_keep_the_limits_with_the_rest_knots_they_were_timed_for():
+    """As the plate's rest: a run to a rest knot, a stop (a repeated key), a push through a key that is
+    not a rest, a retract. The runs after the first rest knot are timed rest to rest (as offline); the
+    basis built with the returned rest knots must meet the limits exactly there too (a rest knot
+    shifted by one between the timing and the basis broke v_max by 2.7 % on the plate)."""
+    start = np.array([[0.50, -0.05, 0.30], [0.0, -0.06, 0.02], [0.0, 0.3, 0.0]])
+    keys = np.array([[0.52, -0.20, 0.20], [0.52, -0.20, 0.20], [0.52, -0.20, 0.10], [0.53, -0.07, 0.10],
+                     [0.53, -0.07, 0.22], [0.55, 0.00, 0.30]])
+    result = retime_rest(start, keys, V_MAX, A_MAX, rest_knots=[1, 2, 3])
+    assert result.feasible and result.rest_knots == (1, 2, 3)
+    basis = InitialStateBasis(result.durations, 3, result.rest_knots)
+    w = np.vstack([start[0], keys, start[1], np.zeros(3), start[2]])
+    max_v, max_a = basis.extrema(w)
+    assert max(np.max(max_v) / V_MAX, np.max(max_a) / A_MAX) <= 1 + 1e-9
+    later = basis.knots >= basis.knots[3]
+    assert np.max(max_v[later[:-1]] / V_MAX) >= 1 - 1e-6, "the run after the last rest knot is on its limits"
+    t = np.linspace(0.0, basis.duration, 40001)
+    assert np.abs(basis.trajectory(w, t, 1)).max() <= V_MAX * (1 + 1e-9)
+    np.testing.assert_allclose(basis.trajectory(w, basis.knots[1:]), keys, atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def model():
     return learn(demo_set(0, 8), V_MAX, A_MAX)
