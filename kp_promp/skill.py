@@ -189,23 +189,46 @@ class ControllerGains:
 
 @dataclass(frozen=True)
 class RetimingOptions:
-    """Online re-timing (see the module docstring).
+    """Online re-timing (see the module docstring): when it is due and what it may do.
 
-    ``threshold`` (m): a remaining fused key position moved this far (on some axis) from
-    those the timing was computed for makes a re-timing, and so does a fusion whose mean
-    would break the limits on the current timing (exact extrema) by more than
-    ``limit_tolerance`` (relative: a re-timed plan is on its limits, and without this any
-    camera noise would re-time it at every pose); ``lead`` (s of phase): with a
-    background worker the switch is this far ahead of the phase at the request (or twice
-    the last re-timing's wall time, if longer), so that the result is ready before it (a
-    result that comes too late is used without its new timing, and the next pose asks
-    again). ``enabled=False`` keeps the offline timing.
+    A re-timing is due when a new fusion breaks the limits on the current timing (exact
+    extrema) by more than ``limit_tolerance`` (relative), or moves a remaining fused key
+    position more than ``threshold`` (m, on some axis) from those the timing was computed
+    for. ``lead`` (s of phase): with a background worker the switch is this far ahead of the
+    phase at the request (or twice the last re-timing's wall time, if longer), so that the
+    result is ready before it (a result that comes too late is used without its new timing,
+    and the next pose asks again). ``enabled=False`` keeps the offline timing.
+
+    A context the skill itself moves (plate pushing: the keys follow the plate, seen by a
+    camera with noise, that the push moves) needs the rest, so that re-timing does not fight
+    it: ``threshold`` large against what the noise and the push move the keys by (a real
+    change still re-times; the limit trigger is not affected), and ``margin``: the re-timed
+    rest is computed for the limits times ``1 - margin``, so that a re-timed plan, which rides
+    its limits, is not broken again by the next noisy pose (without it every camera frame
+    re-timed the plate's run); the time cost is about ``margin`` of the rest. ``max_stretch``:
+    a re-timing whose rest (from the switch) would be longer than ``max_stretch`` times the
+    offline timing's rest from the same point of the motion (key segment and fraction along
+    it) is not switched to: the current timing is kept (the phase rate and the joint limit
+    guard take over). This bounds how far repeated re-timings from the current state may
+    lengthen the run (a rest-to-rest approach re-timed from every noisy pose near its end
+    only grew longer: a 1.5 s segment became 11 s). The defaults (5 mm, 0.1 %, no margin,
+    3x) are those of the drill handover, where a pose moves only when the drill is pushed.
     """
 
     enabled: bool = True
     threshold: float = 0.005
     limit_tolerance: float = 1e-3
     lead: float = 0.05
+    margin: float = 0.0
+    max_stretch: float = 3.0
+
+    def __post_init__(self):
+        checks = {"threshold": self.threshold >= 0.0, "limit_tolerance": self.limit_tolerance >= 0.0,
+                  "lead": self.lead >= 0.0, "margin": 0.0 <= self.margin < 1.0, "max_stretch": self.max_stretch >= 1.0}
+        bad = [name for name, good in checks.items() if not (good and math.isfinite(getattr(self, name)))]
+        if bad:
+            raise ValueError(f"RetimingOptions: out of range: {', '.join(bad)} (threshold, limit_tolerance, lead >= 0, "
+                             f"0 <= margin < 1, max_stretch >= 1)")
 
 
 @dataclass(frozen=True)
@@ -524,17 +547,25 @@ class SkillController:
             return update
         checkpoint()
         begin = time.perf_counter()
+        scale = 1.0 - self.retiming.margin  # re-timed for limits below the true ones (RetimingOptions.margin)
         # when no timing keeps the limits (a large push right before a key), one that breaks them less than now
-        result = retimed_plan(plan, current.link_weights, fused, switch, self.model.v_max, self.model.a_max,
-                              self.model.timing.rest_knots, self.model.timing.stops, checkpoint, self.phase,
-                              compiled=bool(fast), accept_peak=max(peak, 1.0))
+        result = retimed_plan(plan, current.link_weights, fused, switch, scale * self.model.v_max,
+                              scale * self.model.a_max, self.model.timing.rest_knots, self.model.timing.stops,
+                              checkpoint, self.phase, compiled=bool(fast), accept_peak=max(peak, 1.0) / scale)
         self._retiming_seconds = time.perf_counter() - begin
-        if result is None:
+        if result is None or result[0].duration - switch > self.retiming.max_stretch * self._offline_rest(plan, switch):
             return update
         new_plan, timing, first = result
         kept = current.link_weights[first:first + len(new_plan.links) - 1]
         return PlanUpdate(fused, orientations, rotvecs, new_plan, kept + (new_plan.links[-1].weights(fused),),
                           switch, update, timing)
+
+    def _offline_rest(self, plan: Plan, t: float) -> float:
+        """Duration (s) of the offline timing's rest from the point of the motion ``plan`` is at at ``t``
+        (its key segment and the fraction along it, :meth:`Plan.fraction`)."""
+        n, fraction = plan.fraction(t)
+        knots = self.model.basis.knots
+        return float(knots[-1] - knots[n] - fraction * (knots[n + 1] - knots[n]))
 
     def _adopt(self) -> bool:
         """At a cycle boundary: run on the latest published update from now on; whether it is a re-timing."""

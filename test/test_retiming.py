@@ -13,6 +13,7 @@ from kp_promp.model import learn
 from kp_promp.retiming import Superseded, rest_constraint_ratios, retime_rest
 from kp_promp.robot import READY_CONFIGURATION, PandaModel
 from kp_promp.skill import SkillController
+from kp_promp.transforms import Pose
 from kp_promp.timing import time_optimal_timing
 from kp_promp.worker import LatestRequestWorker
 
@@ -506,3 +507,54 @@ def test_phase_slowing_and_retiming_compose_in_phase_time(model, robot):
     np.testing.assert_allclose(reached, keys[link.first_key:], atol=1e-12)
     np.testing.assert_allclose(keys[2], pushed.apply(GRASP_IN_DRILL), atol=2e-3)
     assert np.linalg.norm(grasp - keys[2]) < 0.003
+
+
+def run_noisy_camera(model, robot, options, push_at=800, cycles=4000, seed=0):
+    """The drill seen at 30 Hz with 2 mm noise per axis (as the plate's camera), pushed beyond the
+    demonstrations at ``push_at``; the arm held still. Re-timing cycles and the reference states."""
+    controller = SkillController(model, robot=robot, retiming=options)
+    rng = np.random.default_rng(seed)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    controller.start(q, dq, {"drill": START_DRILL})
+    switched, states = [], []
+    for i in range(cycles):
+        if i % 33 == 0:
+            drill = PUSHED_DRILL if i >= push_at else START_DRILL
+            controller.set_frames({"drill": Pose(drill.position + rng.normal(0.0, 0.002, 3) * [1, 1, 0],
+                                                 drill.orientation)})
+        if controller.step(q, dq, 0.001).retimed:
+            switched.append(i)
+        states.append(controller.reference_state())
+    return controller, switched, np.array(states)
+
+
+def test_a_noisy_camera_does_not_re_time_every_frame_with_a_margin_and_a_real_push_still_does(model, robot):
+    """RetimingOptions.margin and threshold against a context that moves by camera noise (issue 16).
+
+    With the defaults (5 mm, a re-timed rest on its limits) the noise re-times the rest at many
+    camera frames after the push; with a 2 cm threshold and a 3 % margin only the push re-times, the
+    rest stays within the limits (a noisy pose moves the plan by less than the margin) and is at
+    most the margin slower than the re-timing without it."""
+    _, noisy, _ = run_noisy_camera(model, robot, skill_module.RetimingOptions())
+    assert len([i for i in noisy if i > PUSH_CYCLE]) > 10, "the noise re-times the default's plan on its limits"
+    options = skill_module.RetimingOptions(threshold=0.02, margin=0.03)
+    controller, switched, states = run_noisy_camera(model, robot, options)
+    assert switched and PUSH_CYCLE <= switched[0] <= PUSH_CYCLE + 33, "the push re-times at its first frame"
+    assert len(switched) <= 3, f"re-timed at cycles {switched}: the noise must not re-time"
+    assert np.abs(states[:, 1]).max() <= V_MAX * (1 + options.limit_tolerance)
+    assert np.abs(states[:, 2]).max() <= A_MAX * (1 + options.limit_tolerance)
+    exact, _, _ = run_noisy_camera(model, robot, skill_module.RetimingOptions(threshold=0.02))
+    assert controller.plan.duration <= exact.plan.duration * 1.03 + 0.05
+
+
+def test_a_re_timing_that_would_stretch_the_rest_beyond_the_bound_is_not_switched_to(model, robot):
+    """RetimingOptions.max_stretch: the push beyond the demonstrations re-times a rest longer than the
+    offline one (the limits need it); with the bound at 1 the current timing is kept."""
+    stretched, _ = run_push(model, robot, retiming=True)
+    assert stretched.retimings == 1 and stretched.plan.duration > model.timing.total
+    kept, states = run_push(model, robot, retiming=skill_module.RetimingOptions(max_stretch=1.0))
+    assert kept.retimings == 0 and kept.plan.offline
+    with pytest.raises(ValueError, match="max_stretch"):
+        skill_module.RetimingOptions(max_stretch=0.5)
+    with pytest.raises(ValueError, match="margin"):
+        skill_module.RetimingOptions(margin=float("nan"))
