@@ -50,6 +50,12 @@ kp_controller:
     phase_rate_time_constant: 0.1
     # re-time the rest of the motion from the current reference when a new object pose moves the remaining key positions (eq. 3's exact limits); false: the offline timing, as in the paper; used from the next ~/start [run time]
     retiming: false
+    # m: a remaining key position moved this far (on some axis) from those the timing was computed for re-times the rest; set it large against what camera noise and the skill itself move the keys by (a pushed plate: 0.03); used from the next ~/start [0.0 <= value <= 1.0; run time]
+    retiming_threshold: 0.005
+    # fraction: the re-timed rest keeps the limits times 1 - margin, so that a noisy pose does not break a re-timed plan (on its limits) again and re-time it at every frame (a live context: 0.03); costs about that fraction of the rest's time; used from the next ~/start [0.0 <= value <= 0.5; run time]
+    retiming_margin: 0.0
+    # a re-timing whose rest would be longer than this times the offline timing's rest from the same point of the motion is not used (the current timing is kept); used from the next ~/start [1.0 <= value <= 100.0; run time]
+    retiming_max_stretch: 3.0
     # fuse a new object pose (eq. 5-6, the key orientations) and re-time on a worker thread, the latest pose winning: every cycle within budget (a real arm); false: in the pose callback, deterministic for lockstep runs and replays (read-only)
     background_fusion: false
     # prefix of the joint and link names: panda or fr3 (franka_ros2's FR3) (read-only)

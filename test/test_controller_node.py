@@ -517,12 +517,16 @@ def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, l
     assert controller.get_parameters(list(PARAMETER_SPECS)) == unchanged
     # gains while running: accepted (integers for doubles), used from the next start
     accepted = controller.set_parameters([("stiffness", 100), ("damping", 15.5), ("payload_mass", 1),
-                                          ("friction_compensation", 0.5), ("phase_slowing_distance", 1)])
+                                          ("friction_compensation", 0.5), ("phase_slowing_distance", 1),
+                                          ("retiming_threshold", 0.03), ("retiming_margin", 0.03),
+                                          ("retiming_max_stretch", 2)])
     assert all(r.successful for r in accepted), accepted
     assert controller.get_parameters(["stiffness", "payload_mass"]) == {"stiffness": 100.0, "payload_mass": 1.0}
     assert controller.call("stop").success
     controller.wait_for("idle")
     controller.start()
+    assert controller.wait_for("started", 2)["retiming_options"] == {"threshold": 0.03, "margin": 0.03,
+                                                                      "max_stretch": 2.0}
     second = controller.wait_for("started", 2)["gains"]
     assert second == {**first, "stiffness": 100.0, "damping": 15.5, "payload_mass": 1.0,
                       "friction_compensation": 0.5, "phase_slowing_distance": 1.0}

@@ -83,8 +83,9 @@ ramp is always completed; SIGKILL is the way out that leaves the last torque on 
 
 Parameters: :data:`PARAMETER_SPECS`. The gains (``stiffness`` ... ``friction_compensation``, and the
 opt-in phase slowing ``phase_slowing_distance``, ``phase_rate_time_constant``: kp_promp.phase),
-``retiming`` and ``reference_divider`` may be set at run time (gains and ``retiming``: from the
-next ``~/start``; the divider at once); every other parameter is read-only.
+``retiming`` (with ``retiming_threshold``, ``retiming_margin``, ``retiming_max_stretch``:
+:class:`kp_promp.skill.RetimingOptions`) and ``reference_divider`` may be set at run time (gains and
+re-timing: from the next ``~/start``; the divider at once); every other parameter is read-only.
 
 Re-timing and the fusion (docs/design.md): with ``retiming`` a new object pose that moves the
 remaining key positions re-times the rest of the motion (``started`` says whether it is on, event
@@ -126,10 +127,10 @@ from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
 from kp_promp.safety import TorqueGuard
-from kp_promp.skill import ControllerGains, SkillController
+from kp_promp.skill import ControllerGains, RetimingOptions, SkillController
 from kp_promp.transforms import Pose, PoseFilter
 
-__all__ = ["GAIN_PARAMETERS", "PARAMETERS", "PARAMETER_SPECS", "RUN_TIME_PARAMETERS", "ControllerNode", "main"]
+__all__ = ["GAIN_PARAMETERS", "PARAMETERS", "PARAMETER_SPECS", "RETIMING_PARAMETERS", "RUN_TIME_PARAMETERS", "ControllerNode", "main"]
 
 #: Without a new joint state for this many control periods, the stop's timer sends its commands.
 STATE_GAP_PERIODS = 10
@@ -145,6 +146,7 @@ def _topic_problem(name: str) -> str | None:
 
 
 _GAINS = ControllerGains()
+_RETIMING = RetimingOptions()
 _READ_ONLY = " (read at start-up)"
 #: The parameters (docs/design.md, kp_controller); config/kp_controller.yaml holds the same defaults.
 PARAMETER_SPECS: dict[str, Spec] = {
@@ -202,6 +204,20 @@ PARAMETER_SPECS: dict[str, Spec] = {
     "retiming": Spec(False, "re-time the rest of the motion from the current reference when a new object pose "
                             "moves the remaining key positions (eq. 3's exact limits; kp_promp.retiming); false: "
                             "the offline timing, as in the paper; used from the next ~/start"),
+    "retiming_threshold": Spec(_RETIMING.threshold, "m: a remaining key position moved this far (on some axis) "
+                                                    "from those the timing was computed for re-times the rest; set "
+                                                    "it large against what camera noise and the skill itself move "
+                                                    "the keys by (a pushed plate: 0.03); used from the next ~/start",
+                               low=0.0, high=1.0),
+    "retiming_margin": Spec(_RETIMING.margin, "fraction: the re-timed rest keeps the limits times 1 - margin, so "
+                                              "that a noisy pose does not break a re-timed plan (on its limits) "
+                                              "again and re-time it at every frame (a live context: 0.03); costs "
+                                              "about that fraction of the rest's time; used from the next ~/start",
+                            low=0.0, high=0.5),
+    "retiming_max_stretch": Spec(_RETIMING.max_stretch, "a re-timing whose rest would be longer than this times "
+                                                        "the offline timing's rest from the same point of the "
+                                                        "motion is not used (the current timing is kept); used "
+                                                        "from the next ~/start", low=1.0, high=100.0),
     "background_fusion": Spec(False, "fuse a new object pose (eq. 5-6, the key orientations) and re-time on a "
                                      "worker thread, the latest pose winning, used from the first cycle after it "
                                      "is ready: every cycle within budget (a real arm); false: in the pose callback, "
@@ -217,7 +233,10 @@ GAIN_PARAMETERS = ("stiffness", "damping", "tracking_std", "velocity_tracking_st
                    "orientation_gain", "orientation_damping", "max_angular_velocity", "gripper_dwell", "payload_mass",
                    "friction_compensation", "phase_slowing_distance", "phase_rate_time_constant")
 #: Parameters that may be set at run time; all others are read-only.
-RUN_TIME_PARAMETERS = (*GAIN_PARAMETERS, "reference_divider", "retiming")
+#: The parameters of :class:`RetimingOptions` (besides ``retiming`` itself), read at each ~/start.
+RETIMING_PARAMETERS = {"retiming_threshold": "threshold", "retiming_margin": "margin",
+                       "retiming_max_stretch": "max_stretch"}
+RUN_TIME_PARAMETERS = (*GAIN_PARAMETERS, "reference_divider", "retiming", *RETIMING_PARAMETERS)
 assert all(PARAMETER_SPECS[name].read_only == (name not in RUN_TIME_PARAMETERS) for name in PARAMETER_SPECS)
 
 
@@ -483,7 +502,8 @@ class ControllerNode(Node):
                 raise ValueError(f"the latest joint state is not one of a Panda: {implausible}")
             self._check_fresh_poses(state.stamp)
             gains = self._read_gains()
-            retiming = self.get_parameter("retiming").value
+            retiming = RetimingOptions(enabled=self.get_parameter("retiming").value,
+                                       **{field: self._value(name) for name, field in RETIMING_PARAMETERS.items()})
             skill = SkillController(self.model, gains, robot, self._limits, dt=self._period, retiming=retiming,
                                     background=self._background)
             events = skill.start(state.q, state.dq, self._current_poses(), self._task_context(self.model))
@@ -502,6 +522,7 @@ class ControllerNode(Node):
                     gains={**{name: getattr(gains, name) for name in GAIN_PARAMETERS if name != "damping"},
                            "damping": gains.position_damping},
                     retiming=skill.retiming.enabled, background_fusion=self._background,
+                    retiming_options={field: getattr(skill.retiming, field) for field in RETIMING_PARAMETERS.values()},
                     context=None if skill.context is None else skill.context.tolist(), component=skill.component)
         for event in events:
             self._command_gripper(event.action == "close", event.key)
