@@ -48,7 +48,10 @@ reference's position, velocity and acceleration continuous: at ``t_s`` the new l
 starts exactly from the state of the reference being tracked (the plan and fusion in force
 before the switch). Later fusions move every link of the plan as they move the offline
 trajectory. ``retiming=False`` keeps the offline timing always; without moves above the
-threshold the offline timing is kept anyway.
+threshold the offline timing is kept anyway. A live context the skill itself moves (the plate
+the push moves, seen by a noisy camera) needs a threshold above the noise and a ``margin``
+below the limits for the re-timed rest, and ``max_stretch`` bounds how much longer than the
+offline rest a re-timing may make it (:class:`RetimingOptions`).
 
 Double-buffered hand-over: every new fusion (and re-timing) is one immutable
 :class:`PlanUpdate`, built completely and then published by a single reference
