@@ -525,8 +525,8 @@ def test_run_time_changes_are_checked_and_gains_apply_from_the_next_start(ros, l
     assert controller.call("stop").success
     controller.wait_for("idle")
     controller.start()
-    assert controller.wait_for("started", 2)["retiming_options"] == {"threshold": 0.03, "margin": 0.03,
-                                                                      "max_stretch": 2.0}
+    options = controller.wait_for("started", 2)["retiming_options"]
+    assert options == {"threshold": 0.03, "margin": 0.03, "max_stretch": 2.0}
     second = controller.wait_for("started", 2)["gains"]
     assert second == {**first, "stiffness": 100.0, "damping": 15.5, "payload_mass": 1.0,
                       "friction_compensation": 0.5, "phase_slowing_distance": 1.0}

@@ -130,7 +130,8 @@ from kp_promp.safety import TorqueGuard
 from kp_promp.skill import ControllerGains, RetimingOptions, SkillController
 from kp_promp.transforms import Pose, PoseFilter
 
-__all__ = ["GAIN_PARAMETERS", "PARAMETERS", "PARAMETER_SPECS", "RETIMING_PARAMETERS", "RUN_TIME_PARAMETERS", "ControllerNode", "main"]
+__all__ = ["GAIN_PARAMETERS", "PARAMETERS", "PARAMETER_SPECS", "RETIMING_PARAMETERS", "RUN_TIME_PARAMETERS",
+           "ControllerNode", "main"]
 
 #: Without a new joint state for this many control periods, the stop's timer sends its commands.
 STATE_GAP_PERIODS = 10
