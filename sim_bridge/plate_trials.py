@@ -20,9 +20,10 @@ of :data:`~sim_bridge.plate_pushing.CENTRE`, at most :data:`RECOVERY_TIME` after
 drag; a drag's recovery includes the nudge that interrupts it (both end when the plate rests there).
 
 Re-timing (``--retiming``, issue 16): the controller re-times the rest of the motion whenever a new
-context moves a remaining key position (:class:`~kp_promp.skill.RetimingOptions`), as ``kp_controller``
-does with ``-p retiming:=true``; here synchronously, in ``set_context`` (no worker thread: a session
-is lockstep and deterministic). Either way the session reports the peaks of ``|v| / v_max`` and
+context moves a remaining key position (:class:`~kp_promp.skill.RetimingOptions`; ``--retiming-threshold``,
+``--retiming-margin``, ``--retiming-max-stretch``, default :data:`PLATE_RETIMING`: the plate's settings),
+as ``kp_controller`` does with ``-p retiming:=true``; here synchronously, in ``set_context`` (no worker
+thread: a session is lockstep and deterministic). Either way the session reports the peaks of ``|v| / v_max`` and
 ``|a| / a_max`` per axis along the fused mean trajectory the controller tracks
 (:meth:`~kp_promp.skill.SkillController.reference_state` at every cycle of every run), the runs'
 durations and the number of re-timings (:class:`Session`).
@@ -30,6 +31,7 @@ durations and the number of re-timings (:class:`Session`).
 Command line (prints the table of the README)::
 
     python -m sim_bridge.plate_trials [--seed 0] [--disturbances 6] [--retiming]
+        [--retiming-threshold 0.03] [--retiming-margin 0.03] [--retiming-max-stretch 3]
 """
 
 from __future__ import annotations
@@ -46,13 +48,13 @@ from numpy.typing import NDArray
 
 from kp_promp.demonstration import load_demonstrations
 from kp_promp.model import KPModel, learn
-from kp_promp.skill import ControllerGains, SkillController
+from kp_promp.skill import ControllerGains, RetimingOptions, SkillController
 from sim_bridge.camera import CameraConfig
 from sim_bridge.plate_pushing import CENTRE, PLATE_COMPONENTS, PlatePushingScene
 from sim_bridge.study.scene import panda_model
 
-__all__ = ["DISTURBANCES", "PlateCamera", "Recovery", "SUCCESS_RADIUS", "Session", "learn_plate_model", "main",
-           "run", "run_session"]
+__all__ = ["DISTURBANCES", "PLATE_RETIMING", "PlateCamera", "Recovery", "SUCCESS_RADIUS", "Session",
+           "learn_plate_model", "main", "run", "run_session"]
 
 V_MAX, A_MAX = 0.15, 2.0
 DISTURBANCES = 6
@@ -70,6 +72,9 @@ QUIET = 1.0
 #: Longest recovery (s from the end of the drag) that counts, and the window of the last disturbance.
 RECOVERY_TIME = 30.0
 WINDOW = RECOVERY_TIME + DRAG_TIME
+#: Re-timing for the live context (RetimingOptions): a threshold above what the camera's noise and the push
+#: move the keys by, a margin below the limits so that a noisy frame does not break a re-timed plan again.
+PLATE_RETIMING = RetimingOptions(threshold=0.03, margin=0.03)
 #: Index of the knot that ends the push (the key position "pushed" of the teaching plan).
 PUSHED_KEY = 5
 
@@ -136,7 +141,7 @@ class _Session:
     """The repeated skill, the camera and the disturbance script in one scene (see the module docstring)."""
 
     def __init__(self, model: KPModel, seed: int, observe: Callable[[PlatePushingScene], None] | None,
-                 retiming: bool = False):
+                 retiming: bool | RetimingOptions = False):
         self.rng = np.random.default_rng(seed)
         self.scene = PlatePushingScene("plate2", seed=seed)
         self.scene.set_plate(CENTRE)
@@ -146,7 +151,11 @@ class _Session:
                                           dt=self.scene.control_period, retiming=retiming)
         self.peaks = np.zeros((2, 3))  # largest |v|, |a| (x, y, z) of the tracked mean so far
         self.durations: list[float] = []  # of the finished runs (their last plan)
-        self.retimings = 0  # re-timings switched to in the finished runs
+        self.retimings = 0  # re-timings switched to
+        # largest one-cycle change of the reference's position, velocity, acceleration (norms; within a run):
+        # [0] on the cycles that switch to a re-timed plan, [1] on every other cycle (new fusions included)
+        self.changes = np.zeros((2, 3))
+        self.reference: NDArray | None = None  # the last cycle's reference state (3, 3), None at a start
         self.seen: NDArray | None = None
         self.running, self.runs = False, 0
         self.state = self.scene.state()
@@ -176,10 +185,9 @@ class _Session:
         if self.seen is not None and (not self.running or controller.done):
             if self.running:
                 self.durations.append(controller.plan.duration)
-                self.retimings += controller.retimings
             for event in controller.start(self.state.position[:7], self.state.velocity[:7], {}, context=self.seen):
                 scene.gripper(event.action == "close")
-            self.running, self.runs = True, self.runs + 1
+            self.running, self.runs, self.reference = True, self.runs + 1, None
         torque = None
         if self.running:
             result = controller.step(self.state.position[:7], self.state.velocity[:7], scene.control_period,
@@ -187,11 +195,21 @@ class _Session:
             if result.torque is None:
                 return f"controller refused: {result.reason}"
             torque = result.torque
-            self.peaks = np.maximum(self.peaks, np.abs(controller.reference_state()[1:]))
+            self._track(controller.reference_state(), result.retimed)
         self.state = scene.step(torque)
         if self.observe is not None:
             self.observe(scene)
         return ""
+
+    def _track(self, reference: NDArray, retimed: bool) -> None:
+        """The peaks and the one-cycle changes of the reference ``reference`` (3, 3: position, velocity,
+        acceleration) on this cycle, which switched to a re-timed plan if ``retimed``."""
+        self.peaks = np.maximum(self.peaks, np.abs(reference[1:]))
+        self.retimings += retimed
+        if self.reference is not None:
+            row = 0 if retimed else 1
+            self.changes[row] = np.maximum(self.changes[row], np.linalg.norm(reference - self.reference, axis=1))
+        self.reference = reference
 
     def push_start(self) -> NDArray:
         """The fused key position where the push begins (x, y) (2,)."""
@@ -262,7 +280,9 @@ def _disturb(session: _Session, kind: str, target: NDArray) -> _Disturbed:
 class Session:
     """What a session gave: the recoveries, and along the tracked mean of all its runs the peaks of
     ``|v| / v_max`` and ``|a| / a_max`` (3,) per axis; the durations (s) of its finished runs (their
-    last plan: re-timed, if it was), the re-timings switched to in them, and the sim time (s)."""
+    last plan: re-timed, if it was), the re-timings switched to in all runs, the sim time (s), and
+    ``changes`` (2, 3): the largest one-cycle change (norm) of the reference's position, velocity and
+    acceleration on the cycles that switched to a re-timed plan ([0]) and on all others ([1])."""
 
     recoveries: list[Recovery]
     velocity_peak: NDArray
@@ -270,20 +290,23 @@ class Session:
     durations: list[float]
     retimings: int
     time: float
+    changes: NDArray
 
 
 def run_session(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
-                observe: Callable[[PlatePushingScene], None] | None = None, retiming: bool = False) -> list[Recovery]:
+                observe: Callable[[PlatePushingScene], None] | None = None,
+                retiming: bool | RetimingOptions = False) -> list[Recovery]:
     """One session of ``disturbances`` disturbances (see the module docstring); one :class:`Recovery` each.
 
     ``observe`` is called with the scene after every step (e.g. to render it); ``retiming`` turns on the
-    controller's online re-timing.
+    controller's online re-timing (True: the default :class:`~kp_promp.skill.RetimingOptions`).
     """
     return run(model, seed, disturbances, observe, retiming).recoveries
 
 
 def run(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
-        observe: Callable[[PlatePushingScene], None] | None = None, retiming: bool = False) -> Session:
+        observe: Callable[[PlatePushingScene], None] | None = None,
+        retiming: bool | RetimingOptions = False) -> Session:
     """:func:`run_session` with the limits and timing of the runs (:class:`Session`)."""
     session = _Session(model, seed, observe, retiming)
     scene = session.scene
@@ -307,7 +330,7 @@ def run(model: KPModel, seed: int = 0, disturbances: int = DISTURBANCES,
         if reason:
             break
     return Session(recoveries, session.peaks[0] / model.v_max, session.peaks[1] / model.a_max, session.durations,
-                   session.retimings, scene.time)
+                   session.retimings, scene.time, session.changes.copy())
 
 
 def format_limits(result: Session) -> str:
@@ -317,7 +340,10 @@ def format_limits(result: Session) -> str:
             f"|a|/a_max {' '.join(f'{a:.2f}' for a in result.acceleration_peak)} (x y z); "
             f"{len(result.durations)} finished runs of {durations.mean():.2f} s "
             f"({durations.min():.2f}-{durations.max():.2f}), {result.retimings} re-timings; "
-            f"session {result.time:.1f} s")
+            f"session {result.time:.1f} s\n"
+            f"largest one-cycle change of the reference (p mm, v mm/s, a mm/s^2): at the switches "
+            f"{' '.join(f'{1e3 * c:.3g}' for c in result.changes[0])}, at every other cycle "
+            f"{' '.join(f'{1e3 * c:.3g}' for c in result.changes[1])}")
 
 
 def format_table(recoveries: Sequence[Recovery]) -> str:
@@ -339,10 +365,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--disturbances", type=int, default=DISTURBANCES)
     parser.add_argument("--retiming", action="store_true", help="re-time the rest of a run on every moved context")
+    parser.add_argument("--retiming-threshold", type=float, default=PLATE_RETIMING.threshold,
+                        help="m (RetimingOptions)")
+    parser.add_argument("--retiming-margin", type=float, default=PLATE_RETIMING.margin, help="fraction of the limits")
+    parser.add_argument("--retiming-max-stretch", type=float, default=PLATE_RETIMING.max_stretch,
+                        help="longest re-timed rest, times the offline rest")
     args = parser.parse_args(argv)
     if args.disturbances < 1 or args.seed < 0:
         parser.error("--disturbances must be positive and --seed non-negative")
-    result = run(learn_plate_model(), args.seed, args.disturbances, retiming=args.retiming)
+    try:
+        options = RetimingOptions(args.retiming, args.retiming_threshold, margin=args.retiming_margin,
+                                  max_stretch=args.retiming_max_stretch)
+    except ValueError as error:
+        parser.error(str(error))
+    result = run(learn_plate_model(), args.seed, args.disturbances, retiming=options)
     print(format_table(result.recoveries))
     print(format_limits(result))
     return 0 if all(r.recovered for r in result.recoveries) else 1
