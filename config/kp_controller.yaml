@@ -50,7 +50,7 @@ kp_controller:
     phase_rate_time_constant: 0.1
     # re-time the rest of the motion from the current reference when a new object pose moves the remaining key positions (eq. 3's exact limits); false: the offline timing, as in the paper; used from the next ~/start [run time]
     retiming: false
-    # m: a remaining key position moved this far (on some axis) from those the timing was computed for re-times the rest; set it large against what camera noise and the skill itself move the keys by (a pushed plate: 0.03); used from the next ~/start [0.0 <= value <= 1.0; run time]
+    # m: a remaining key position moved this far (on some axis) from those the timing was computed for re-times the rest; set it large against what camera noise and the skill itself move the keys by (a live context, the plate: 1.0, only the limits re-time); used from the next ~/start [0.0 <= value <= 1.0; run time]
     retiming_threshold: 0.005
     # fraction: the re-timed rest keeps the limits times 1 - margin, so that a noisy pose does not break a re-timed plan (on its limits) again and re-time it at every frame (a live context: 0.03); costs about that fraction of the rest's time; used from the next ~/start [0.0 <= value <= 0.5; run time]
     retiming_margin: 0.0

@@ -204,8 +204,8 @@ class RetimingOptions:
 
     A context the skill itself moves (plate pushing: the keys follow the plate, seen by a
     camera with noise, that the push moves) needs two more settings, so that re-timing does
-    not fight it: ``threshold`` large against what the noise and the push move the keys by (a real
-    change still re-times; the limit trigger is not affected), and ``margin``: the re-timed
+    not fight it: ``threshold`` large against what the noise and the push move the keys by (1 m,
+    the largest: only the limit trigger re-times, which is not affected), and ``margin``: the re-timed
     rest is computed for the limits times ``1 - margin``, so that a re-timed plan, which rides
     its limits, is not broken again by the next noisy pose (without it every camera frame
     re-timed the plate's run); the time cost is about ``margin`` of the rest. ``max_stretch``:
@@ -215,7 +215,9 @@ class RetimingOptions:
     guard take over). This bounds how far repeated re-timings from the current state may
     lengthen the run (a rest-to-rest approach re-timed from every noisy pose near its end
     only grew longer: a 1.5 s segment became 11 s). The defaults (5 mm, 0.1 %, no margin,
-    3x) keep the drill handover as it was; the plate pushing needs 3 cm and 3 %. Out of range
+    3x) keep the drill handover as it was; the plate pushing needs 1 m and 3 % (with 3 cm the
+    keys, which follow a plate dragged 10-30 cm, re-timed its runs 343 times in a session, 30 %
+    longer runs, and a plate pushed into the untaught area: README). Out of range
     (negative, NaN, ``margin`` not below 1, ``max_stretch`` below 1): ValueError.
     """
 

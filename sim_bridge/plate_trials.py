@@ -31,7 +31,7 @@ durations and the number of re-timings (:class:`Session`).
 Command line (prints the table of the README)::
 
     python -m sim_bridge.plate_trials [--seed 0] [--disturbances 6] [--retiming]
-        [--retiming-threshold 0.03] [--retiming-margin 0.03] [--retiming-max-stretch 3]
+        [--retiming-threshold 1.0] [--retiming-margin 0.03] [--retiming-max-stretch 3]
 """
 
 from __future__ import annotations
@@ -72,9 +72,10 @@ QUIET = 1.0
 #: Longest recovery (s from the end of the drag) that counts, and the window of the last disturbance.
 RECOVERY_TIME = 30.0
 WINDOW = RECOVERY_TIME + DRAG_TIME
-#: Re-timing for the live context (RetimingOptions): a threshold above what the camera's noise and the push
-#: move the keys by, a margin below the limits so that a noisy frame does not break a re-timed plan again.
-PLATE_RETIMING = RetimingOptions(threshold=0.03, margin=0.03)
+#: Re-timing for the live context (RetimingOptions): the largest threshold (the keys follow the plate the push
+#: and the drags move: only a fusion that would break the limits re-times), a margin below the limits so that a
+#: noisy frame does not break a re-timed plan again.
+PLATE_RETIMING = RetimingOptions(threshold=1.0, margin=0.03)
 #: Index of the knot that ends the push (the key position "pushed" of the teaching plan).
 PUSHED_KEY = 5
 

@@ -17,7 +17,7 @@ from kp_promp.skill import SkillController
 from sim_bridge.lockstep import LockstepDriver
 from sim_bridge.plate_pushing import (CENTRE, DEMO_SECTORS, PLATE_COMPONENTS, PLATE_MASS, PLATE_RADIUS,
                                       PlatePushingScene, teaching_plan)
-from sim_bridge.plate_trials import SUCCESS_RADIUS, learn_plate_model, run_session
+from sim_bridge.plate_trials import PLATE_RETIMING, SUCCESS_RADIUS, learn_plate_model, run, run_session
 from sim_bridge.tasks import scene_class
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -85,6 +85,26 @@ def test_the_repeating_skill_recovers_a_drag_and_a_nudge_mid_push_with_the_live_
     # position where the push begins followed the plate through the camera's context; ignoring the
     # context it would not move at all
     assert nudge.key_shift > 0.5 * nudge.displaced, nudge
+
+
+def test_with_re_timing_the_live_context_keeps_the_limits_and_the_switches_do_not_jump(model):
+    """Issue 16 on the plate: the keys follow the plate the drags move (seed 0's second drag takes it 18 cm
+    in the retract). With the fixed timing the tracked mean breaks v_max and the arm is refused; with
+    PLATE_RETIMING (only a fusion that would break the limits re-times, 3 % margin) it keeps them, runs
+    on, recovers the first pair, and on the cycles that switch to a re-timed plan the reference moves no
+    more than the limits allow in one cycle (a C2 switch; a jump would be of the order of the keys' move)."""
+    fixed = run(model, seed=0, disturbances=4)
+    assert np.max(fixed.velocity_peak) > 1.1 and fixed.retimings == 0
+    result = run(model, seed=0, disturbances=4, retiming=PLATE_RETIMING)
+    assert not any(r.reason for r in result.recoveries), result.recoveries
+    assert all(r.recovered for r in result.recoveries[:2]), result.recoveries
+    assert result.retimings >= 1
+    tolerance = 1.0 + PLATE_RETIMING.limit_tolerance
+    assert np.all(result.velocity_peak <= tolerance) and np.all(result.acceleration_peak <= tolerance), result
+    dt = 1e-3  # the scene's control period; the per-axis limits bound the norm of a cycle's change
+    position_step, velocity_step, _ = result.changes[0]
+    assert position_step <= np.linalg.norm(np.broadcast_to(model.v_max, 3)) * tolerance * dt
+    assert velocity_step <= np.linalg.norm(np.broadcast_to(model.a_max, 3)) * tolerance * dt
 
 
 def test_the_sim_node_publishes_the_plate_pose_and_status(ros, launch):

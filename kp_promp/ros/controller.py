@@ -208,7 +208,8 @@ PARAMETER_SPECS: dict[str, Spec] = {
     "retiming_threshold": Spec(_RETIMING.threshold, "m: a remaining key position moved this far (on some axis) "
                                                     "from those the timing was computed for re-times the rest; set "
                                                     "it large against what camera noise and the skill itself move "
-                                                    "the keys by (a pushed plate: 0.03); used from the next ~/start",
+                                                    "the keys by (a live context, the plate: 1.0, only the limits "
+                                                    "re-time); used from the next ~/start",
                                low=0.0, high=1.0),
     "retiming_margin": Spec(_RETIMING.margin, "fraction: the re-timed rest keeps the limits times 1 - margin, so "
                                               "that a noisy pose does not break a re-timed plan (on its limits) "
