@@ -22,17 +22,21 @@ from numpy.typing import NDArray
 
 from kp_promp.robot import PandaLimits
 
-__all__ = ["STATE_POSITION_MARGIN", "STATE_VELOCITY_FACTOR", "TorqueGuard", "joint_acceleration_bounds"]
+__all__ = ["JOINT_BOUND_PARAMETERS", "STATE_POSITION_MARGIN", "STATE_VELOCITY_FACTOR", "TorqueGuard",
+           "joint_acceleration_bounds"]
 
 # A reading beyond the joint range by more than this (rad), or faster than this multiple of the
 # velocity limits, is not a state of the arm: a broken sensor, a wrong joint order, degrees.
 STATE_POSITION_MARGIN = 0.1
 STATE_VELOCITY_FACTOR = 2.0
+#: The defaults of :func:`joint_acceleration_bounds`: margin (rad), brake acceleration (rad/s^2), velocity fraction.
+JOINT_BOUND_PARAMETERS = (0.05, 5.0, 0.9)
 
 
-def joint_acceleration_bounds(q: NDArray, dq: NDArray, dt: float, limits: PandaLimits, margin: float = 0.05,
-                              brake_acceleration: float = 5.0, velocity_fraction: float = 0.9
-                              ) -> tuple[NDArray, NDArray]:
+def joint_acceleration_bounds(q: NDArray, dq: NDArray, dt: float, limits: PandaLimits,
+                              margin: float = JOINT_BOUND_PARAMETERS[0],
+                              brake_acceleration: float = JOINT_BOUND_PARAMETERS[1],
+                              velocity_fraction: float = JOINT_BOUND_PARAMETERS[2]) -> tuple[NDArray, NDArray]:
     """Lower and upper bounds (7,) on joint accelerations for the next step of ``dt``.
 
     The velocity towards a limit may not exceed ``sqrt(2 a_brake d)``, with ``d`` the
@@ -75,11 +79,18 @@ class TorqueGuard:
         return (limits.position_lower - STATE_POSITION_MARGIN, limits.position_upper + STATE_POSITION_MARGIN,
                 STATE_VELOCITY_FACTOR * limits.velocity)
 
+    @cached_property
+    def _saturation(self) -> tuple[NDArray, NDArray, float, NDArray]:
+        """Lower and upper torques (7,), the largest change per cycle (Nm) and the zero torque of :meth:`apply`."""
+        return -self.limits.torque, self.limits.torque, self.limits.torque_rate * self.dt, \
+            np.zeros_like(self.limits.torque)
+
     def check_state(self, q: NDArray, dq: NDArray, dt: float) -> str | None:
         """The reason not to command from this joint state (7,), (7,), or None."""
         lower, upper, speed = self._plausible
         # one pass for the 1 kHz loop: comparisons with NaN are false, so this also refuses them
-        if np.all((lower <= q) & (q <= upper)) and np.all(np.abs(dq) <= speed) and math.isfinite(dt):
+        # (the arrays' .all(): np.all costs twice as much on (7,) arrays)
+        if (lower <= q).all() and (q <= upper).all() and (np.abs(dq) <= speed).all() and math.isfinite(dt):
             return None
         reason = self.check_inputs(q=q, dq=dq, dt=dt)
         if reason is not None:
@@ -94,12 +105,12 @@ class TorqueGuard:
         The first command is rate-limited from zero, the torque of a robot that only
         compensates gravity.
         """
-        if not np.all(np.isfinite(torque)):
+        if not np.isfinite(torque).all():
             return None, "non-finite torque computed"
-        previous = np.zeros_like(self.limits.torque) if self.previous is None else self.previous
-        step = self.limits.torque_rate * self.dt
+        lower, upper, step, zero = self._saturation
+        previous = zero if self.previous is None else self.previous
         # np.minimum/np.maximum: np.clip costs several times more on (7,) arrays in the 1 kHz loop
-        saturated = np.minimum(np.maximum(torque, -self.limits.torque), self.limits.torque)
+        saturated = np.minimum(np.maximum(torque, lower), upper)
         limited = np.minimum(np.maximum(saturated, previous - step), previous + step)
         self.previous = limited
         return limited.copy(), None

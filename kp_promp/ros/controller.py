@@ -92,14 +92,25 @@ remaining key positions re-times the rest of the motion (``started`` says whethe
 ``retimed`` comes on the first cycle that runs on a new timing, with its ``phase``, the plan's new
 ``duration`` and the run's count ``retimings`` so far, and the run's end event counts them); with
 ``background_fusion`` the fusion and the re-timing run on a worker thread (the numba kernels
-compiled at start-up) instead of in the pose callback.
+compiled at start-up) instead of in the pose callback. The control cycle runs on the compiled
+kernels of :mod:`kp_promp.kernels` (``SkillController(compiled=True)``, warmed up before the node
+subscribes; ``KP_PROMP_NUMBA=0`` keeps numpy), and the executable freezes its start-up objects for
+the garbage collector.
+
+Threads (docs/design.md, "Threads of the 1 kHz path"): object poses and joint states are taken by
+a thread of their own (:class:`kp_promp.ros.dedicated.DedicatedSubscriptions`, the poses first, so
+that a pose that came before a state is fused before its cycle); the executor runs every other
+callback; all of them hold one lock.
 """
 
 from __future__ import annotations
 
+import functools
+import gc
 import json
 import math
 import signal
+import threading
 import time
 from dataclasses import dataclass
 
@@ -123,6 +134,7 @@ from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
 from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
                                  pose_to_msg, run_node, stamp_seconds)
+from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic, serialized
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.ros.recorder import frames_problem
@@ -260,7 +272,12 @@ class ControllerNode(Node):
     def __init__(self, context: Context | None = None):
         """``context``: rclpy's context of the node (None: the global one), e.g. a test's own."""
         super().__init__("kp_controller", context=context)
-        declare_parameters(self, PARAMETER_SPECS, on_set=self._check_change)
+        # joint states and object poses arrive on a thread of their own (the 1 kHz path, kp_promp.ros.dedicated);
+        # every other callback holds this lock as they do, so that the node's state is only ever touched by one at
+        # a time
+        self._callback_lock = threading.RLock()
+        locked = functools.partial(serialized, self._callback_lock)
+        declare_parameters(self, PARAMETER_SPECS, on_set=locked(self._check_change))
         value = self._value
         self._period = value("control_period")
         self._state_timeout = value("joint_state_timeout")
@@ -271,10 +288,10 @@ class ControllerNode(Node):
         self._divider, self._hold_time = value("reference_divider"), value("stop_hold_time")
         self._frames = tuple(f for f in value("frames") if f)
         self._background = value("background_fusion")
-        if self._background:
-            kernels.warm_up()  # compiles (or loads from numba's cache) now, not in the first fusion
+        # the compiled cycle (and fusion) kernels: compiled (or loaded from numba's cache) now, before any subscription
+        self._compiled = kernels.warm_up()
         self.gains = self._read_gains()
-        self.robot = RobotDescription(self, on_change=self._use_robot)
+        self.robot = RobotDescription(self, on_change=locked(self._use_robot))
         # the limits of the model in use (an FR3 waiting for its description: the Panda's until then)
         self._use_robot(self.robot.model)
         self._zero = np.zeros(7)
@@ -302,19 +319,22 @@ class ControllerNode(Node):
         self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
         self._gripper = self.create_client(SetBool, "gripper/command")
         self._gripper_name = self.resolve_service_name("gripper/command")
-        self._model_topic = self.create_subscription(String, value("model_topic"), self._on_model, LATCHED).topic_name
-        self._joint_topic = self.create_subscription(JointState, "joint_states", self._on_joint_state,
-                                                     RELIABLE).topic_name
-        self._pose_topics = {name: self.create_subscription(PoseStamped, f"{name}/pose",
-                                                            lambda m, n=name: self._on_pose(n, m), SENSOR).topic_name
-                             for name in self._frames}
-        self.create_service(Trigger, "~/start", self._on_start)
-        self.create_service(Trigger, "~/stop", self._on_stop)
+        self._model_topic = self.create_subscription(String, value("model_topic"), locked(self._on_model),
+                                                     LATCHED).topic_name
+        self.create_service(Trigger, "~/start", locked(self._on_start))
+        self.create_service(Trigger, "~/stop", locked(self._on_stop))
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # not sim time: a waiting lockstep sim's clock stands still
-        self.create_timer(WATCH_PERIOD, self._watch, clock=steady)
-        self._stop_timer = self.create_timer(self._period, self._on_stop_timer, clock=steady, autostart=False)
-        self._signal_guard = self.create_guard_condition(self._on_signal)
-        self.add_post_set_parameters_callback(self._on_parameters_set)
+        self.create_timer(WATCH_PERIOD, locked(self._watch), clock=steady)
+        self._stop_timer = self.create_timer(self._period, locked(self._on_stop_timer), clock=steady, autostart=False)
+        self._signal_guard = self.create_guard_condition(locked(self._on_signal))
+        self.add_post_set_parameters_callback(locked(self._on_parameters_set))
+        # the poses first: one that came before a joint state is fused before that state's cycle
+        topics = [Topic(PoseStamped, f"{name}/pose", functools.partial(self._on_pose, name), SENSOR)
+                  for name in self._frames]
+        self._dedicated = DedicatedSubscriptions(
+            self, [*topics, Topic(JointState, "joint_states", self._on_joint_state, RELIABLE)], self._callback_lock)
+        *pose_topics, self._joint_topic = self._dedicated.topic_names
+        self._pose_topics = dict(zip(self._frames, pose_topics))
         self.get_logger().info(f"waiting for a model on {self._model_topic}, joint states on {self._joint_topic} "
                                "and object poses; call ~/start")
 
@@ -507,7 +527,7 @@ class ControllerNode(Node):
             retiming = RetimingOptions(enabled=self.get_parameter("retiming").value,
                                        **{field: self._value(name) for name, field in RETIMING_PARAMETERS.items()})
             skill = SkillController(self.model, gains, robot, self._limits, dt=self._period, retiming=retiming,
-                                    background=self._background)
+                                    background=self._background, compiled=self._compiled)
             events = skill.start(state.q, state.dq, self._current_poses(), self._task_context(self.model))
         except Exception as error:  # noqa: BLE001 - ValueError expected; a refused start must not end a stop
             response.success, response.message = False, f"not started: {error}"
@@ -628,6 +648,7 @@ class ControllerNode(Node):
         rclpy.try_shutdown(context=self.context)
 
     def close(self) -> None:
+        self._dedicated.destroy()
         for signum, handler in self._previous_handlers.items():
             signal.signal(signum, handler)
         self._previous_handlers = {}
@@ -705,6 +726,10 @@ class ControllerNode(Node):
 def _node() -> ControllerNode:
     node = ControllerNode()
     node.handle_signals()
+    # what start-up made (modules, kernels, rclpy) is never garbage: frozen, a full collection in a run
+    # scans only the run's objects (a pause of milliseconds otherwise)
+    gc.collect()
+    gc.freeze()
     return node
 
 
