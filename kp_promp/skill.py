@@ -226,8 +226,8 @@ class RetimingOptions:
     lengthen the run (a rest-to-rest approach re-timed from every noisy pose near its end
     only grew longer: a 1.5 s segment became 11 s). The defaults (5 mm, 0.1 %, no margin,
     3x) keep the drill handover as it was; the plate pushing needs 1 m and 3 % (with 3 cm the
-    keys, which follow a plate dragged 10-30 cm, re-timed its runs 343 times in a session, 30 %
-    longer runs, and a plate pushed into the untaught area: README). Out of range
+    keys, which follow a plate dragged 10-30 cm, re-timed the three-sector plate model's runs 343
+    times in a session and made them 25 % longer; with 1 m, 2-11 times). Out of range
     (negative, NaN, ``margin`` not below 1, ``max_stretch`` below 1): ValueError.
     """
 

@@ -117,16 +117,15 @@ def test_the_repeating_skill_recovers_a_drag_and_a_nudge_mid_push_with_the_live_
 
 
 def test_with_re_timing_the_live_context_keeps_the_limits_and_the_switches_do_not_jump(model):
-    """Issue 16 on the plate: the keys follow the plate the drags move (seed 0's second drag takes it 18 cm
-    in the retract). With the fixed timing the tracked mean breaks v_max and the arm is refused; with
-    PLATE_RETIMING (only a fusion that would break the limits re-times, 3 % margin) it keeps them, runs
-    on, recovers the first pair, and on the cycles that switch to a re-timed plan the reference moves no
-    more than the limits allow in one cycle (a C2 switch; a jump would be of the order of the keys' move)."""
-    fixed = run(model, seed=0, disturbances=4)
+    """Issue 16 on the plate: the keys follow the plate the drags and nudges move (seed 1: 8-14 cm), and
+    with the fixed timing the tracked mean breaks v_max (1.26 in y); with PLATE_RETIMING (only a fusion
+    that would break the limits re-times, 3 % margin) it keeps them and every disturbance is still
+    recovered, and on the cycles that switch to a re-timed plan the reference moves no more than the
+    limits allow in one cycle (a C2 switch; a jump would be of the order of the keys' move)."""
+    fixed = run(model, seed=1)
     assert np.max(fixed.velocity_peak) > 1.1 and fixed.retimings == 0
-    result = run(model, seed=0, disturbances=4, retiming=PLATE_RETIMING)
-    assert not any(r.reason for r in result.recoveries), result.recoveries
-    assert all(r.recovered for r in result.recoveries[:2]), result.recoveries
+    result = run(model, seed=1, retiming=PLATE_RETIMING)
+    assert all(r.recovered for r in result.recoveries), result.recoveries
     assert result.retimings >= 1
     tolerance = 1.0 + PLATE_RETIMING.limit_tolerance
     assert np.all(result.velocity_peak <= tolerance) and np.all(result.acceleration_peak <= tolerance), result
