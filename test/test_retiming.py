@@ -13,6 +13,7 @@ from kp_promp.model import learn
 from kp_promp.retiming import Superseded, rest_constraint_ratios, retime_rest
 from kp_promp.robot import READY_CONFIGURATION, PandaModel
 from kp_promp.skill import SkillController
+from kp_promp.transforms import Pose
 from kp_promp.timing import time_optimal_timing
 from kp_promp.worker import LatestRequestWorker
 
@@ -138,6 +139,27 @@ def test_the_retimed_rest_meets_the_limits_exactly_where_the_fixed_timing_breaks
     assert np.abs(basis.trajectory(w, t, 2)).max() <= A_MAX * (1 + 1e-12)
     np.testing.assert_allclose(basis.trajectory(w, basis.knots[1:]), pushed, atol=1e-12)  # the same keys
     np.testing.assert_allclose(basis.rows_at(0.0) @ w, start, atol=1e-12)  # from the switch state
+
+
+def test_the_runs_after_the_first_rest_knot_keep_the_limits_with_the_rest_knots_they_were_timed_for():
+    """As the plate's rest: a run to a rest knot, a stop (a repeated key), a push through a key that is
+    not a rest, a retract. The runs after the first rest knot are timed rest to rest (as offline); the
+    basis built with the returned rest knots must meet the limits exactly there too (a rest knot
+    shifted by one between the timing and the basis broke v_max by 2.7 % on the plate)."""
+    start = np.array([[0.50, -0.05, 0.30], [0.0, -0.06, 0.02], [0.0, 0.3, 0.0]])
+    keys = np.array([[0.52, -0.20, 0.20], [0.52, -0.20, 0.20], [0.52, -0.20, 0.10], [0.53, -0.07, 0.10],
+                     [0.53, -0.07, 0.22], [0.55, 0.00, 0.30]])
+    result = retime_rest(start, keys, V_MAX, A_MAX, rest_knots=[1, 2, 3])
+    assert result.feasible and result.rest_knots == (1, 2, 3)
+    basis = InitialStateBasis(result.durations, 3, result.rest_knots)
+    w = np.vstack([start[0], keys, start[1], np.zeros(3), start[2]])
+    max_v, max_a = basis.extrema(w)
+    assert max(np.max(max_v) / V_MAX, np.max(max_a) / A_MAX) <= 1 + 1e-9
+    later = basis.knots >= basis.knots[3]
+    assert np.max(max_v[later[:-1]] / V_MAX) >= 1 - 1e-6, "the run after the last rest knot is on its limits"
+    t = np.linspace(0.0, basis.duration, 40001)
+    assert np.abs(basis.trajectory(w, t, 1)).max() <= V_MAX * (1 + 1e-9)
+    np.testing.assert_allclose(basis.trajectory(w, basis.knots[1:]), keys, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -488,3 +510,54 @@ def test_phase_slowing_and_retiming_compose_in_phase_time(model, robot):
     np.testing.assert_allclose(reached, keys[link.first_key:], atol=1e-12)
     np.testing.assert_allclose(keys[2], pushed.apply(GRASP_IN_DRILL), atol=2e-3)
     assert np.linalg.norm(grasp - keys[2]) < 0.003
+
+
+def run_noisy_camera(model, robot, options, push_at=800, cycles=4000, seed=0):
+    """The drill seen at 30 Hz with 2 mm noise per axis (as the plate's camera), pushed beyond the
+    demonstrations at ``push_at``; the arm held still. Re-timing cycles and the reference states."""
+    controller = SkillController(model, robot=robot, retiming=options)
+    rng = np.random.default_rng(seed)
+    q, dq = READY_CONFIGURATION.copy(), np.zeros(7)
+    controller.start(q, dq, {"drill": START_DRILL})
+    switched, states = [], []
+    for i in range(cycles):
+        if i % 33 == 0:
+            drill = PUSHED_DRILL if i >= push_at else START_DRILL
+            controller.set_frames({"drill": Pose(drill.position + rng.normal(0.0, 0.002, 3) * [1, 1, 0],
+                                                 drill.orientation)})
+        if controller.step(q, dq, 0.001).retimed:
+            switched.append(i)
+        states.append(controller.reference_state())
+    return controller, switched, np.array(states)
+
+
+def test_a_noisy_camera_does_not_re_time_every_frame_with_a_margin_and_a_real_push_still_does(model, robot):
+    """RetimingOptions.margin and threshold against a context that moves by camera noise (issue 16).
+
+    With the defaults (5 mm, a re-timed rest on its limits) the noise re-times the rest at many
+    camera frames after the push; with a 2 cm threshold and a 3 % margin only the push re-times, the
+    rest stays within the limits (a noisy pose moves the plan by less than the margin) and is at
+    most the margin slower than the re-timing without it."""
+    _, noisy, _ = run_noisy_camera(model, robot, skill_module.RetimingOptions())
+    assert len([i for i in noisy if i > PUSH_CYCLE]) > 10, "the noise re-times the default's plan on its limits"
+    options = skill_module.RetimingOptions(threshold=0.02, margin=0.03)
+    controller, switched, states = run_noisy_camera(model, robot, options)
+    assert switched and PUSH_CYCLE <= switched[0] <= PUSH_CYCLE + 33, "the push re-times at its first frame"
+    assert len(switched) <= 3, f"re-timed at cycles {switched}: the noise must not re-time"
+    assert np.abs(states[:, 1]).max() <= V_MAX * (1 + options.limit_tolerance)
+    assert np.abs(states[:, 2]).max() <= A_MAX * (1 + options.limit_tolerance)
+    exact, _, _ = run_noisy_camera(model, robot, skill_module.RetimingOptions(threshold=0.02))
+    assert controller.plan.duration <= exact.plan.duration * 1.03 + 0.05
+
+
+def test_a_re_timing_that_would_stretch_the_rest_beyond_the_bound_is_not_switched_to(model, robot):
+    """RetimingOptions.max_stretch: the push beyond the demonstrations re-times a rest longer than the
+    offline one (the limits need it); with the bound at 1 the current timing is kept."""
+    stretched, _ = run_push(model, robot, retiming=True)
+    assert stretched.retimings == 1 and stretched.plan.duration > model.timing.total
+    kept, states = run_push(model, robot, retiming=skill_module.RetimingOptions(max_stretch=1.0))
+    assert kept.retimings == 0 and kept.plan.offline
+    with pytest.raises(ValueError, match="max_stretch"):
+        skill_module.RetimingOptions(max_stretch=0.5)
+    with pytest.raises(ValueError, match="margin"):
+        skill_module.RetimingOptions(margin=float("nan"))
