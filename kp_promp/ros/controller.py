@@ -272,6 +272,16 @@ class ControllerNode(Node):
     def __init__(self, context: Context | None = None):
         """``context``: rclpy's context of the node (None: the global one), e.g. a test's own."""
         super().__init__("kp_controller", context=context)
+        try:
+            self._set_up()
+        except BaseException:
+            # not left to the garbage collector: finalised at some later allocation, after its context was shut
+            # down, the node's rmw teardown spun forever under the interpreter lock (seen in a test worker)
+            self.destroy_node()
+            raise
+
+    def _set_up(self) -> None:
+        """Parameters, robot model, publishers, services, timers, then the subscriptions (see __init__)."""
         # joint states and object poses arrive on a thread of their own (the 1 kHz path, kp_promp.ros.dedicated);
         # every other callback holds this lock as they do, so that the node's state is only ever touched by one at
         # a time
