@@ -122,9 +122,9 @@ def test_with_re_timing_the_live_context_keeps_the_limits_and_the_switches_do_no
     that would break the limits re-times, 3 % margin) it keeps them and every disturbance is still
     recovered, and on the cycles that switch to a re-timed plan the reference moves no more than the
     limits allow in one cycle (a C2 switch; a jump would be of the order of the keys' move)."""
-    fixed = run(model, seed=1)
+    fixed = run(model, seed=1, disturbances=4)  # (the fourth breaks v_max with the fixed timing: 1.26 in y)
     assert np.max(fixed.velocity_peak) > 1.1 and fixed.retimings == 0
-    result = run(model, seed=1, retiming=PLATE_RETIMING)
+    result = run(model, seed=1, disturbances=4, retiming=PLATE_RETIMING)
     assert all(r.recovered for r in result.recoveries), result.recoveries
     assert result.retimings >= 1
     tolerance = 1.0 + PLATE_RETIMING.limit_tolerance
