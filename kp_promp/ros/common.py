@@ -33,13 +33,21 @@ from kp_promp.robot import BASE_FRAME, PANDA_NAMES, FrankaNames
 from kp_promp.transforms import Pose
 from kp_promp.validation import plausible_position
 
-__all__ = ["EVENT_LOG", "LATCHED", "RELIABLE", "SENSOR", "ArmState", "ThrottledLog", "arm_state",
+__all__ = ["EVENT_LOG", "LATCHED", "RELIABLE", "SENSOR", "STREAM", "ArmState", "ThrottledLog", "arm_state",
            "declare_parameters", "stamp_seconds", "frame_pose_from_msg", "pose_from_msg", "pose_to_msg", "run_node"]
 
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
+#: The torque commands' publisher: as ``RELIABLE`` with a history of 1000, so that a reader that falls behind
+#: (a bag recorder taking messages in Python beside a lockstep loop that runs faster than real time) has a
+#: second of slack before the samples it has not taken yet are overwritten (Fast DDS delivers them from the
+#: writer's history; with 10 a loaded test run lost 140 of 16 000 commands in one bag). Only there: with the same
+#: for the sim's joint states, the scripted teacher (it takes them in Python) missed a key position in the one
+#: end-to-end run tried (not analysed further).
+STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)
 #: Events, kept as rcl keeps ``/rosout``: a subscriber that matches late (a bag started just before a
 #: session: the publisher's side of a match can take a discovery round of seconds) still receives the
 #: last 100 events of the past 10 s; volatile subscribers get no history.

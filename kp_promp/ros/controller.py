@@ -132,8 +132,8 @@ from kp_promp import kernels
 from kp_promp.context import context_objects, context_values
 from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
-from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, ThrottledLog, arm_state, frame_pose_from_msg,
-                                 pose_to_msg, run_node, stamp_seconds)
+from kp_promp.ros.common import (EVENT_LOG, LATCHED, RELIABLE, SENSOR, STREAM, ThrottledLog, arm_state,
+                                 frame_pose_from_msg, pose_to_msg, run_node, stamp_seconds)
 from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic, serialized
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
@@ -323,7 +323,7 @@ class ControllerNode(Node):
         self._cycles = 0
         self._stale_reported: set[str] = set()
         self._signals, self._shutting_down, self._previous_handlers = 0, False, {}
-        self._command_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", RELIABLE)
+        self._command_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", STREAM)
         self._reference_pub = self.create_publisher(PoseStamped, "~/reference", RELIABLE)
         self._phase_pub = self.create_publisher(Float64, "~/phase", RELIABLE)
         self._event_pub = self.create_publisher(String, "~/events", EVENT_LOG)
