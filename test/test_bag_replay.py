@@ -288,8 +288,12 @@ def test_replayed_control_run_reproduces_the_commands(ros, launch):
         stamp = (message.header.stamp.sec, message.header.stamp.nanosec)
         if reset and not started:  # the run began once the first state and pose were in: start now
             count = len(commands)
-            response = ros.call(Trigger, "/kp_controller/start")
-            assert response.success, response.message
+            # the state goes to the controller's joint-state thread, the call to its executor: a start can
+            # overtake the state it was meant to follow, and is then refused for want of one (asked again)
+            answers = []
+            assert ros.spin_until(lambda: answers.append(ros.call(Trigger, "/kp_controller/start")) or
+                                  "no joint state received" not in answers[-1].message, 10), answers[-1].message
+            assert answers[-1].success, answers[-1].message
             assert ros.spin_until(lambda: len(commands) > count, 10), "no command on ~/start"
             started = True
         reset = reset or stamp_seconds(message.header) == start
