@@ -246,10 +246,10 @@ PARAMETERS: dict[str, tuple[object, str]] = {name: (spec.default, spec.descripti
 GAIN_PARAMETERS = ("stiffness", "damping", "tracking_std", "velocity_tracking_std", "orientation_error_std",
                    "orientation_gain", "orientation_damping", "max_angular_velocity", "gripper_dwell", "payload_mass",
                    "friction_compensation", "phase_slowing_distance", "phase_rate_time_constant")
-#: Parameters that may be set at run time; all others are read-only.
 #: The parameters of :class:`RetimingOptions` (besides ``retiming`` itself), read at each ~/start.
 RETIMING_PARAMETERS = {"retiming_threshold": "threshold", "retiming_margin": "margin",
                        "retiming_max_stretch": "max_stretch"}
+#: Parameters that may be set at run time; all others are read-only.
 RUN_TIME_PARAMETERS = (*GAIN_PARAMETERS, "reference_divider", "retiming", *RETIMING_PARAMETERS)
 assert all(PARAMETER_SPECS[name].read_only == (name not in RUN_TIME_PARAMETERS) for name in PARAMETER_SPECS)
 
