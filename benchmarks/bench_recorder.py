@@ -14,6 +14,8 @@ Usage: ``.venv/bin/python benchmarks/bench_recorder.py [--seconds S]``
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import signal
 import subprocess
 import sys
@@ -68,15 +70,21 @@ def main() -> int:
         for publisher in publishers.values():
             publisher.wait_for_all_acked(Duration(seconds=10))
         recorder.send_signal(signal.SIGINT)
-        recorder.wait(30)
+        _, _, usage = os.wait4(recorder.pid, 0)  # the recorder's CPU time: its cost per message
+        recorder_cpu = usage.ru_utime + usage.ru_stime
+        own = resource.getrusage(resource.RUSAGE_SELF)
+        publisher_cpu = own.ru_utime + own.ru_stime
         client.close()
         published = 2 * ticks + len(range(0, ticks, POSE_EVERY))
-        recorded = sum(bag_summary(path).counts().values())
+        counts = bag_summary(path).counts()
+        recorded = sum(counts.get(topic, 0) for topic in topics)  # not the derived channels
     rclpy.try_shutdown()
     domain.close()
     print(f"bench_recorder: {published} messages published in {elapsed:.1f} s "
           f"({published / elapsed:.0f} msg/s; {late} of {ticks} ticks late)")
     print(f"  recorded {recorded}: {recorded / published:.6f} of the published, {published - recorded} lost")
+    print(f"  recorder CPU {recorder_cpu:.1f} s ({1e6 * recorder_cpu / published:.0f} us per message), "
+          f"{recorder_cpu / publisher_cpu:.2f} x this publishing process's")
     return 0 if recorded == published else 1
 
 

@@ -1,6 +1,7 @@
 """kp_promp.ros.dedicated: a subscription on a thread of its own, over real DDS (two nodes of two contexts)."""
 
 import threading
+import time
 
 import pytest
 import rclpy
@@ -154,4 +155,65 @@ def test_a_pending_message_of_an_earlier_topic_is_taken_first(ros, node):
         assert order == [("states", 0), ("poses", 3), ("states", 1), ("states", 2)]
     finally:
         release.set()
+        subscriptions.destroy()
+
+
+def test_a_recorders_subscriptions_take_turns_raw_with_their_info_also_when_added_later(ros, node):
+    """ordered=False, raw, with_info, add() while the thread runs: every message of every topic, in order per
+    topic, as CDR bytes with the middleware's timestamps; nothing is counted lost (reliable, keep all)."""
+    from rclpy.serialization import deserialize_message
+    got = {"a": [], "b": []}
+    changed = threading.Condition()
+
+    def record(topic):
+        def callback(data: bytes, info: dict) -> None:
+            assert isinstance(data, bytes) and 0 < info["source_timestamp"] <= info["received_timestamp"]
+            with changed:
+                got[topic].append(deserialize_message(data, Int64).data)
+                changed.notify_all()
+        return callback
+
+    subscriptions = DedicatedSubscriptions(
+        node, [Topic(Int64, "a", record("a"), RELIABLE, raw=True, with_info=True, count_lost=True)],
+        ordered=False, gather=0.002)
+    try:
+        first = publish_until_matched(ros, subscriptions, "/robot1/a")
+        assert subscriptions.add(Topic(Int64, "b", record("b"), RELIABLE, raw=True, with_info=True,
+                                       count_lost=True)) == "/robot1/b"
+        assert subscriptions.topic_names == ("/robot1/a", "/robot1/b")
+        second = ros.node.create_publisher(Int64, "/robot1/b", RELIABLE)
+        assert ros.spin_until(lambda: second.get_subscription_count() and subscriptions.get_publisher_count(1), TIMEOUT)
+        for k in range(300):
+            first.publish(Int64(data=k))
+            if k % 3 == 0:
+                second.publish(Int64(data=k))
+        with changed:
+            assert changed.wait_for(lambda: len(got["a"]) == 300 and len(got["b"]) == 100, TIMEOUT), got
+        assert got == {"a": list(range(300)), "b": list(range(0, 300, 3))}
+        assert subscriptions.lost_messages() == {} and subscriptions.errors == 0
+    finally:
+        subscriptions.destroy()
+
+
+def test_drain_handles_what_was_received_before_the_stop_and_nothing_after(ros, node):
+    """With a long gather the thread sleeps after message 0: 1-9 wait in the queue (delivered: acknowledged),
+    10-14 come after the stop. drain() stops the thread and handles 1-9 on the calling thread, not 10-14."""
+    from rclpy.duration import Duration
+    received = Received()
+    subscriptions = DedicatedSubscriptions(node, [Topic(Int64, "counts", received, RELIABLE)], ordered=False,
+                                           gather=TIMEOUT)
+    try:
+        publisher = publish_until_matched(ros, subscriptions, "/robot1/renamed")
+        publisher.publish(Int64(data=0))
+        assert received.wait_for(1)
+        for k in range(1, 10):
+            publisher.publish(Int64(data=k))
+        assert publisher.wait_for_all_acked(Duration(seconds=TIMEOUT))  # in the subscription's queue
+        stopped = time.time_ns()
+        for k in range(10, 15):
+            publisher.publish(Int64(data=k))
+        assert publisher.wait_for_all_acked(Duration(seconds=TIMEOUT))
+        subscriptions.drain(stopped, quiet=0.05, timeout=TIMEOUT)
+        assert received.values == list(range(10))  # (1-9 on this thread, unless the thread took them before its sleep)
+    finally:
         subscriptions.destroy()

@@ -174,7 +174,7 @@ def test_recording_and_replaying_in_process_from_python(ros, tmp_path):
     for k in range(10):
         publisher.publish(String(data=f"event {k}"))
     assert ros.spin_until(lambda: recorder.message_counts.get("/events") == 10, 10.0)
-    recorder.drain(ros.executor)
+    recorder.drain()
     recorder.close()
     ros.executor.remove_node(recorder)
     recorder.destroy_node()

@@ -37,7 +37,7 @@ Parameters (defaults in ``config/mcap_recorder.yaml``; command line options win)
   (as ``ros2 bag record --use-sim-time``; also one of time 0, a sim that has just started).
 - ``log_time`` (``receive``): ``receive`` logs a message at the time it is taken, the middleware's
   receive time (rosbag2's), or with ``use_sim_time`` the /clock time then (which may already be a
-  few steps past the state's own time: the recorder takes a message when its executor gets to it).
+  few steps past the state's own time: the recorder takes a message when its thread gets to it).
   ``sim`` logs a message whose type begins with a ``std_msgs/Header`` (stamp not 0) or a time (a
   ``rosgraph_msgs/Clock``) at that stamp, and every other one at the newest /clock time received
   (read from the serialized /clock messages, without the node's time source, whose deserializing
@@ -64,7 +64,11 @@ process), which the middleware reports and the recorder warns about and counts (
 transport"). A ``queue_depth`` > 0 bounds the memory at the price of such silent drops. A
 publisher appearing later with a weaker offer is warned about (its messages cannot be received).
 
-The subscriptions take the serialized CDR bytes (``raw=True``), which are written unchanged. Log
+The subscriptions are served by a thread of their own (:class:`~kp_promp.ros.dedicated.DedicatedSubscriptions`,
+topics taking turns), not by the node's executor, which spends some 0.15 ms per message on its wait
+set: the robot's 1 kHz streams cost this process a fraction of that, so it keeps up on a loaded
+machine (``benchmarks/bench_recorder.py``); the executor keeps discovery, the flush timer and the
+subscriptions' events. They take the serialized CDR bytes (``raw``), which are written unchanged. Log
 time is the middleware's receive timestamp (unless ``use_sim_time`` or ``log_time`` say otherwise)
 and publish time the publisher's source timestamp (rosbag2 Jazzy). SIGINT and SIGTERM stop
 recording, write what had arrived, close the file with its summary and index, report the messages
@@ -77,7 +81,7 @@ From Python, in the caller's own context and executor::
                              Parameter("topics", value=["/joint_states"])], context=context)
     executor.add_node(recorder)
     ...                                   # spin
-    recorder.drain(executor); recorder.close(); recorder.destroy_node()
+    recorder.drain(); recorder.close(); recorder.destroy_node()
 """
 
 from __future__ import annotations
@@ -86,6 +90,7 @@ import argparse
 import re
 import struct
 import sys
+import threading
 import time
 from collections import Counter
 from datetime import datetime
@@ -96,25 +101,25 @@ from typing import Sequence
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
-from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import SingleThreadedExecutor, TimeoutException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from rclpy.subscription import Subscription
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 from rosgraph_msgs.msg import Clock as ClockMessage
 
 from kp_promp.ros.bag import DEFAULT_CHUNK_SIZE, BagWriter, adapt_request_to_offers, message_class
+from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic, serialized
 from kp_promp.ros.node_cli import (ConfigurationError, cli_parameter_overrides, declare_tool_parameters,
                                    regex_problem, stop_on_signals, string_list_parameter)
 from kp_promp.ros.parameters import Spec
 from kp_promp.ros.visualization import MESHES, SCENES, BagSink, DerivedChannels
 
-DRAIN_SECONDS = 60.0  # after a stop signal, a hang guard of the drain (it ends at the first message received after
-#                      the stop, or when none comes: a loaded machine can take seconds to work off its backlog)
-DRAIN_QUIET = 0.05  # ... until none has arrived for this long (a zero-timeout wait misses ready data)
+GATHER = 0.002  # s between the subscriptions' wakes: 2-4 messages each at the robot's rates (a third less CPU)
+DRAIN_SECONDS = 60.0  # after a stop signal, a hang guard of the drain (a loaded machine can take seconds to work
+#                      off its backlog)
+DRAIN_QUIET = 0.05  # s: a topic none of whose messages arrived for this long is through (what was in flight is in)
 
 
 def _topics_problem(topics: list[str]) -> str | None:
@@ -212,13 +217,13 @@ class McapRecorder(Node):
         self._sim_log = self.get_parameter("log_time").value == "sim"
         self._stamped: set[str] = set()  # recorded topics whose messages begin with a header or a time
         self._clock_ns = 0  # the newest /clock time (log_time sim)
-        self._last_received = 0  # receive timestamp (ns, system clock) of the newest message written
         # a first /clock (its time may be 0: a sim that has just started) lets recording begin
         self._clock_seen = not (self._use_sim_time or self._sim_log)
+        self._lock = threading.Lock()  # the writer: the subscriptions' thread writes, the executor adds and flushes
+        self._dedicated: DedicatedSubscriptions | None = None  # from the first subscription on
         if self._use_sim_time or self._sim_log:
-            self._clock_subscription = self.create_subscription(
-                ClockMessage, "/clock", self._on_clock, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT),
-                raw=True)
+            self._subscribe(Topic(ClockMessage, "/clock", self._on_clock,
+                                  QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT), raw=True))
         self._writer = BagWriter(bag_path(self.get_parameter("output").value, datetime.now()),
                                  compression=self.get_parameter("compression").value,
                                  chunk_size=self.get_parameter("chunk_size").value, logger=self.get_logger())
@@ -229,7 +234,7 @@ class McapRecorder(Node):
                                             tf_divider=self.get_parameter("tf_divider").value,
                                             meshes=self.get_parameter("robot_meshes").value,
                                             scene=self.get_parameter("scene").value)
-        self._recorded: dict[str, Subscription] = {}
+        self._recorded: dict[str, QoSProfile] = {}  # topic: the request subscribed with
         self._ignored: set[str] = set()  # topics warned about once and not recorded
         self._lost: Counter = Counter()
         self._started = time.monotonic()
@@ -239,7 +244,8 @@ class McapRecorder(Node):
         self._timers = [self.create_timer(self.get_parameter("discovery_period").value, self._discover, clock=steady)]
         flush_period = self.get_parameter("flush_period").value
         if flush_period > 0:
-            self._timers.append(self.create_timer(flush_period, self._writer.flush, clock=steady))
+            flush = serialized(self._lock, self._writer.flush)
+            self._timers.append(self.create_timer(flush_period, flush, clock=steady))
         self._discover()
 
     @property
@@ -255,7 +261,9 @@ class McapRecorder(Node):
         return topic in self._topics if self._topics else not _is_hidden(topic)
 
     def _discover(self) -> None:
-        """Subscribe to every wanted topic that has publishers and is not recorded yet."""
+        """Report messages lost in transport; subscribe to every wanted topic that has publishers and is not
+        recorded yet."""
+        self._report_lost()
         if not self._clock_seen:
             self.get_logger().info("use_sim_time is set: waiting for /clock before recording",
                                    throttle_duration_sec=5.0)
@@ -288,11 +296,12 @@ class McapRecorder(Node):
         offers = [info.qos_profile for info in infos]
         if next(iter(msg_type.get_fields_and_field_types().values()), None) in STAMP_TYPES:
             self._stamped.add(topic)
-        self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
+        with self._lock:
+            self._writer.add_topic(topic, types[0], offers, _common_type_hash(infos))
         qos = adapt_request_to_offers(offers, self._depth)
-        self._recorded[topic] = self.create_subscription(
-            msg_type, topic, partial(self._on_message, topic), qos, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(message_lost=partial(self._on_lost, topic)))
+        self._subscribe(Topic(msg_type, topic, partial(self._on_message, topic), qos, raw=True, with_info=True,
+                              count_lost=True))
+        self._recorded[topic] = qos
         self.get_logger().info(f"Subscribed to {topic} ({types[0]}, {qos.reliability.name.lower()}, "
                                f"{qos.durability.name.lower()})")
 
@@ -300,7 +309,7 @@ class McapRecorder(Node):
         """Warn once if a publisher appeared whose offer our subscription cannot match."""
         if topic in self._ignored:
             return
-        requested = self._recorded[topic].qos_profile
+        requested = self._recorded[topic]
         for info in self.get_publishers_info_by_topic(topic):
             offer = info.qos_profile
             if (requested.reliability == ReliabilityPolicy.RELIABLE
@@ -316,12 +325,16 @@ class McapRecorder(Node):
 
     # messages --------------------------------------------------------------------------------
 
+    def _subscribe(self, topic: Topic) -> None:
+        if self._dedicated is None:
+            self._dedicated = DedicatedSubscriptions(self, [topic], self._lock, ordered=False, gather=GATHER)
+        else:
+            self._dedicated.add(topic)
+
     def _on_clock(self, data: bytes) -> None:
-        self._clock_seen = True
+        self._clock_seen = True  # (with use_sim_time alone, the node's time source keeps the clock)
         if self._sim_log:
             self._clock_ns = header_stamp(data)
-        else:
-            self.destroy_subscription(self._clock_subscription)  # the node's time source keeps the clock
 
     def _on_message(self, topic: str, data: bytes, info: dict) -> None:
         if self._sim_log:
@@ -329,36 +342,30 @@ class McapRecorder(Node):
         else:
             logged = self.get_clock().now().nanoseconds if self._use_sim_time else info["received_timestamp"]
         self._writer.write(topic, data, logged, info["source_timestamp"])
-        self._last_received = info["received_timestamp"]
         if self._derived is not None and topic in self._derived.inputs:
             self._derived.on_message(topic, data, logged)
 
-    def _on_lost(self, topic: str, event) -> None:
-        self._lost[topic] += event.total_count_change
-        self.get_logger().warning(f"{event.total_count_change} messages of {topic} lost in transport")
+    def _report_lost(self) -> None:
+        for topic, count in (self._dedicated.lost_messages() if self._dedicated is not None else {}).items():
+            self._lost[topic] += count
+            self.get_logger().warning(f"{count} messages of {topic} lost in transport")
 
     # shutdown --------------------------------------------------------------------------------
 
-    def drain(self, executor: SingleThreadedExecutor, stopped_ns: int | None = None) -> None:
-        """Write the messages received before the stop (``stopped_ns``, system clock; default now): run
-        callbacks until DRAIN_QUIET passes without one or a message received after the stop was written.
-
-        A zero timeout would not do: with rmw_fastrtps, a zero-timeout wait does not report a
-        subscription ready again while messages are pending, so such a loop stops early.
-        """
+    def drain(self, stopped_ns: int | None = None) -> None:
+        """Stop taking messages, then write every one received before the stop (``stopped_ns``, system
+        clock; default now): per topic, until one received later comes or none for DRAIN_QUIET."""
         stopped_ns = time.time_ns() if stopped_ns is None else stopped_ns
         for timer in self._timers:
             self.destroy_timer(timer)
-        deadline = time.monotonic() + DRAIN_SECONDS
-        while time.monotonic() < deadline and self._last_received <= stopped_ns:
-            try:
-                handler, *_ = executor.wait_for_ready_callbacks(timeout_sec=DRAIN_QUIET)
-            except TimeoutException:
-                return
-            handler()
+        if self._dedicated is not None:
+            self._dedicated.drain(stopped_ns, DRAIN_QUIET, DRAIN_SECONDS)
 
     def close(self) -> None:
-        """Close the bag (summary, index, metadata) and report what was recorded."""
+        """Stop the subscriptions, close the bag (summary, index, metadata) and report what was recorded."""
+        if self._dedicated is not None:
+            self._report_lost()
+            self._dedicated.destroy()
         self._writer.close()
         counts = self.message_counts
         types = self._writer.topics
@@ -383,7 +390,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor.add_node(recorder)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
-        recorder.drain(executor, time.time_ns())
+        recorder.drain(time.time_ns())
         return 0
     except ConfigurationError as error:
         rclpy.logging.get_logger("mcap_recorder").fatal(f"configuration error: {error}")
