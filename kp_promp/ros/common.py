@@ -154,13 +154,15 @@ def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = No
     _blas = single_threaded_blas()  # noqa: F841  (small matrices: see kp_promp.runtime)
     rclpy.init(args=list(sys.argv if argv is None else argv))
     node = None
+    # before the node: a signal that shuts the context down while the node is made (rclpy's handler) must not
+    # find an executor half made (its finaliser then prints a traceback)
+    executor = SingleThreadedExecutor()
     try:
         try:
             node = factory()
         except (ValueError, ParameterException) as error:  # only construction: callbacks never raise
             rclpy.logging.get_logger(name).fatal(f"configuration error: {error}")
             return 2
-        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -269,18 +269,22 @@ class _Stop:
 class ControllerNode(Node):
     """See the module docstring."""
 
-    def __init__(self, context: Context | None = None):
-        """``context``: rclpy's context of the node (None: the global one), e.g. a test's own."""
+    def __init__(self, context: Context | None = None, handle_signals: bool = False):
+        """``context``: rclpy's context of the node (None: the global one), e.g. a test's own.
+        ``handle_signals``: SIGINT and SIGTERM stop a run safely (the process's node), from before the
+        node subscribes to anything on: a signal that comes once it can be seen on the graph is one."""
         super().__init__("kp_controller", context=context)
+        self._previous_handlers: dict[int, object] = {}  # signal: rclpy's handler, while this node's is installed
         try:
-            self._set_up()
+            self._set_up(handle_signals)
         except BaseException:
             # not left to the garbage collector: finalised at some later allocation, after its context was shut
             # down, the node's rmw teardown spun forever under the interpreter lock (seen in a test worker)
+            self._restore_signal_handlers()
             self.destroy_node()
             raise
 
-    def _set_up(self) -> None:
+    def _set_up(self, handle_signals: bool) -> None:
         """Parameters, robot model, publishers, services, timers, then the subscriptions (see __init__)."""
         # joint states and object poses arrive on a thread of their own (the 1 kHz path, kp_promp.ros.dedicated);
         # every other callback holds this lock as they do, so that the node's state is only ever touched by one at
@@ -322,7 +326,7 @@ class ControllerNode(Node):
         self._refusal: str | None = None  # the reason of the current run of refused cycles
         self._cycles = 0
         self._stale_reported: set[str] = set()
-        self._signals, self._shutting_down, self._previous_handlers = 0, False, {}
+        self._signals, self._shutting_down = 0, False
         self._command_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands", STREAM)
         self._reference_pub = self.create_publisher(PoseStamped, "~/reference", RELIABLE)
         self._phase_pub = self.create_publisher(Float64, "~/phase", RELIABLE)
@@ -337,6 +341,8 @@ class ControllerNode(Node):
         self.create_timer(WATCH_PERIOD, locked(self._watch), clock=steady)
         self._stop_timer = self.create_timer(self._period, locked(self._on_stop_timer), clock=steady, autostart=False)
         self._signal_guard = self.create_guard_condition(locked(self._on_signal))
+        if handle_signals:
+            self._handle_signals()
         self.add_post_set_parameters_callback(locked(self._on_parameters_set))
         # the poses first: one that came before a joint state is fused before that state's cycle
         topics = [Topic(PoseStamped, f"{name}/pose", functools.partial(self._on_pose, name), SENSOR)
@@ -631,7 +637,7 @@ class ControllerNode(Node):
 
     # -- signals ---------------------------------------------------------------------------
 
-    def handle_signals(self) -> None:
+    def _handle_signals(self) -> None:
         """Make SIGINT and SIGTERM stop the run safely before the node exits (replaces rclpy's handlers)."""
         uninstall_signal_handlers()
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -659,6 +665,9 @@ class ControllerNode(Node):
 
     def close(self) -> None:
         self._dedicated.destroy()
+        self._restore_signal_handlers()
+
+    def _restore_signal_handlers(self) -> None:
         for signum, handler in self._previous_handlers.items():
             signal.signal(signum, handler)
         self._previous_handlers = {}
@@ -734,8 +743,7 @@ class ControllerNode(Node):
 
 
 def _node() -> ControllerNode:
-    node = ControllerNode()
-    node.handle_signals()
+    node = ControllerNode(handle_signals=True)
     # what start-up made (modules, kernels, rclpy) is never garbage: frozen, a full collection in a run
     # scans only the run's objects (a pause of milliseconds otherwise)
     gc.collect()
