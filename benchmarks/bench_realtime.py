@@ -66,11 +66,12 @@ def main() -> int:
     try:
         if not client.spin_until(lambda: windows, 60.0):
             raise RuntimeError("no control stats from sim_bridge within 60 s")
-        runs, deadline = [], time.monotonic() + args.seconds
+        runs, deadline = [], None
         while True:
             # (the first start of a fresh install compiles the numba kernels before the services exist: ~20 s)
             if not client.spin_until(lambda: client.call(Trigger, "/kp_controller/start", timeout=60.0).success, 60.0):
                 raise RuntimeError("kp_controller did not start within 60 s")
+            deadline = deadline or time.monotonic() + args.seconds  # --seconds of running, from the first start
             begin, count = time.time(), len(ends)
             client.spin_until(lambda: len(ends) > count or time.monotonic() > deadline, args.seconds + 60)
             runs.append((begin, ends[-1] if len(ends) > count else time.time()))
