@@ -13,9 +13,11 @@ the windows that lie wholly inside a run count. Prints p50/p99/p99.9 and the sha
 periods next to the goals (p99.9 < 1 ms, < 0.1 % missed).
 
 ``--background-fusion`` starts the controller with ``background_fusion:=true`` (the fusion after
-each camera pose on its worker thread instead of in the pose callback).
+each camera pose on its worker thread instead of in the pose callback). ``--realtime-priority N``
+runs the 1 kHz threads of both processes under SCHED_FIFO N (their ``realtime_priority``).
 
-Usage: ``.venv/bin/python benchmarks/bench_realtime.py [--seconds 60] [--background-fusion]``
+Usage: ``.venv/bin/python benchmarks/bench_realtime.py [--seconds 60] [--background-fusion]
+[--realtime-priority N]``
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--background-fusion", action="store_true", help="kp_controller's background_fusion:=true")
+    parser.add_argument("--realtime-priority", type=int, default=0, help="realtime_priority of sim and controller")
     args = parser.parse_args()
     domain = claim_domain()
     from std_msgs.msg import String
@@ -49,11 +52,12 @@ def main() -> int:
     from kp_promp.ros.common import LATCHED, RELIABLE
 
     bin_dir = Path(sys.executable).parent
+    priority = ["-p", f"realtime_priority:={args.realtime_priority}"]
     processes = [subprocess.Popen([str(bin_dir / name), "--ros-args", *extra], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.STDOUT)
                  for name, extra in (("sim_bridge", ["-p", "mode:=realtime", "-p", "scenario:=demo1",
-                                                     "-p", "report_period:=1.0"]),
-                                     ("kp_controller", ["-p", "payload_mass:=1.0", "-p",
+                                                     "-p", "report_period:=1.0", *priority]),
+                                     ("kp_controller", ["-p", "payload_mass:=1.0", *priority, "-p",
                                                         f"background_fusion:={str(args.background_fusion).lower()}"]))]
     client = RosClient("bench_realtime")
     windows, ends = [], []

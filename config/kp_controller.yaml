@@ -58,6 +58,8 @@ kp_controller:
     retiming_max_stretch: 3.0
     # fuse a new object pose (eq. 5-6, the key orientations) and re-time on a worker thread, the latest pose winning: every cycle within budget (a real arm); false: in the pose callback, deterministic for lockstep runs and replays (read-only)
     background_fusion: false
+    # SCHED_FIFO priority of the thread that takes the joint states and object poses and runs the cycle (1-99), as a real arm's control loop runs (libfranka, franka_ros2: a PREEMPT_RT kernel and an rtprio limit for the user); 0: the normal policy. Not permitted by the system: a warning, and the normal policy [0 <= value <= 99; read-only]
+    realtime_priority: 0
     # prefix of the joint and link names: panda or fr3 (franka_ros2's FR3) (read-only)
     joint_prefix: panda
     # the robot's URDF; empty: the robot_description topic when one is published, else the bundled Panda (read-only)

@@ -53,6 +53,8 @@ sim_bridge:
     report_period: 5.0
     # Hz (sim time) of sim/drill/true_pose and sim/drill/status; 0 disables [0.0 <= value]
     ground_truth_rate: 30.0
+    # SCHED_FIFO priority (1-99) of the physics thread and of the thread that takes the effort commands, as on a real arm's controller (a PREEMPT_RT kernel and an rtprio limit for the user); 0: the normal policy. Not permitted by the system: a warning, and the normal policy [0 <= value <= 99; read-only]
+    realtime_priority: 0
     # open MuJoCo's passive viewer (needs a display; headless with a warning without) [read-only]
     viewer: false
     # the recorder node whose start_demo, insert_here and finish_demo the viewer's Home, Insert and End keys call [read-only]

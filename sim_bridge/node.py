@@ -143,6 +143,7 @@ from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
 from kp_promp.ros.common import ThrottledLog, run_node
 from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic
 from kp_promp.ros.parameters import Spec, declare_parameters
+from kp_promp.runtime import realtime_scheduling
 from sim_bridge.camera import CameraConfig
 from sim_bridge.plate_pushing import DRAG_DURATION, PlatePushingScene
 from sim_bridge.sim import Divergence, PandaScene, SimState
@@ -210,6 +211,10 @@ PARAMETERS: dict[str, Spec] = {
     "report_period": Spec(5.0, "s (wall) between real-time factor reports (realtime)", **_POSITIVE),
     "ground_truth_rate": Spec(30.0, "Hz (sim time) of sim/drill/true_pose and sim/drill/status; 0 disables",
                               low=0.0),
+    "realtime_priority": Spec(0, "SCHED_FIFO priority (1-99) of the physics thread and of the thread that takes "
+                                 "the effort commands, as on a real arm's controller (a PREEMPT_RT kernel and an "
+                                 "rtprio limit for the user); 0: the normal policy. Not permitted by the system: "
+                                 "a warning, and the normal policy", low=0, high=99, read_only=True),
     "viewer": Spec(False, "open MuJoCo's passive viewer (needs a display; headless with a warning without)",
                    read_only=True),
     "recorder": Spec("kp_recorder", "the recorder node whose start_demo, insert_here and finish_demo the "
@@ -277,7 +282,8 @@ class SimBridgeNode(Node):
         self._divergences = 0  # of the scene's, reported so far
         # the 1 kHz path on a thread of its own (kp_promp.ros.dedicated); _on_command takes the lock itself
         self._commands = DedicatedSubscriptions(
-            self, [Topic(Float64MultiArray, "effort_controller/commands", self._on_command, _RELIABLE)])
+            self, [Topic(Float64MultiArray, "effort_controller/commands", self._on_command, _RELIABLE)],
+            priority=self._settings["realtime_priority"])
         self.create_subscription(WrenchStamped, "sim/hand_wrench", self._on_wrench, _RELIABLE)
         self.create_subscription(PointStamped, "sim/plate_pushing/drag", self._on_plate_drag, _RELIABLE)
         self.create_service(SetBool, "gripper/command", self._on_gripper)
@@ -539,6 +545,8 @@ class SimBridgeNode(Node):
 
     def _pace(self) -> None:
         """Wall-clock stepping: always in realtime mode, under the teaching rule in lockstep."""
+        if (problem := realtime_scheduling(self._settings["realtime_priority"])) is not None:
+            self.get_logger().warning(f"physics thread: {problem}; it runs under the normal policy")
         period = self.scene.control_period
         self._report.restart()
         deadline = time.monotonic()

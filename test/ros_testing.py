@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 from kp_promp.ros.client import RosClient
@@ -73,3 +74,25 @@ class RosTestNode(RosClient):
 
     def __init__(self, name: str = "test_node"):
         super().__init__(name)
+
+
+def realtime_permitted() -> bool:
+    """Whether this machine lets a thread of this user run under SCHED_FIFO (probed on a thread of its own)."""
+    from kp_promp.runtime import realtime_scheduling
+    result = []
+    probe = threading.Thread(target=lambda: result.append(realtime_scheduling(1) is None))
+    probe.start()
+    probe.join()
+    return result[0]
+
+
+def fifo_priorities(pid: int) -> list[int]:
+    """The SCHED_FIFO priorities of the threads of process ``pid`` that run under that policy."""
+    priorities = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            if os.sched_getscheduler(int(tid)) == os.SCHED_FIFO:
+                priorities.append(os.sched_getparam(int(tid)).sched_priority)
+        except ProcessLookupError:  # ended meanwhile
+            pass
+    return sorted(priorities)

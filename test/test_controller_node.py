@@ -28,7 +28,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
-from ros_testing import node_lines
+from ros_testing import fifo_priorities, node_lines, realtime_permitted
 from synthetic import demo_set
 
 from kp_promp.model import KPModel, learn
@@ -302,6 +302,18 @@ def test_a_signal_stops_safely_then_exits(ros, launch, long_model, signals):
     if len(signals) > 1:
         assert idle["held"] < HOLD
     assert "Traceback" not in controller.output()
+
+
+def test_the_1khz_thread_runs_at_the_realtime_priority_asked_for(ros, launch):
+    """realtime_priority:=7: the thread of the joint states and the cycle (one, no other) is SCHED_FIFO 7, or the
+    node warns that the system does not permit it and runs on."""
+    controller = Controller(ros, launch, "-p", "realtime_priority:=7")
+    if realtime_permitted():
+        assert ros.spin_until(lambda: fifo_priorities(controller.process.pid) == [7], 15.0), controller.output()
+    else:
+        assert ros.spin_until(lambda: "the thread runs under the normal policy" in controller.output(), 15.0)
+        assert fifo_priorities(controller.process.pid) == []
+    assert controller.process.stop(signal.SIGINT) == 0, controller.output()
 
 
 def test_a_signal_while_idle_exits_at_once(ros, launch):

@@ -18,6 +18,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
+from ros_testing import fifo_priorities, realtime_permitted
+
 from kp_promp.robot import PandaModel
 from sim_bridge.camera import CameraConfig
 from sim_bridge.lockstep import LockstepDriver
@@ -192,6 +194,19 @@ def test_realtime_sim_publishes_how_the_controller_kept_up(ros, launch):
     assert len(answered["latency_us"]) == answered["periods"] - answered["missed"] > 0
     begin, end = answered["window"]
     assert all(0.0 < latency < 1e6 * (end - begin) for latency in answered["latency_us"])
+
+
+def test_the_physics_and_command_threads_run_at_the_realtime_priority_asked_for(ros, launch):
+    """realtime_priority:=5: the physics thread and the command thread are SCHED_FIFO 5 (no other thread is), or
+    the sim warns that the system does not permit it and runs on."""
+    sim = launch("sim_bridge", "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=5")
+    JointStates(ros).wait()
+    if realtime_permitted():
+        assert ros.spin_until(lambda: fifo_priorities(sim.pid) == [5, 5], 15.0), sim.output()
+    else:
+        assert ros.spin_until(lambda: sim.output().count("runs under the normal policy") == 2, 15.0), sim.output()
+        assert fifo_priorities(sim.pid) == []
+    assert sim.stop(signal.SIGINT) == 0, sim.output()
 
 
 def test_watchdog_brakes_when_commands_stop(ros, launch):

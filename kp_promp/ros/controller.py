@@ -237,6 +237,11 @@ PARAMETER_SPECS: dict[str, Spec] = {
                                      "is ready: every cycle within budget (a real arm); false: in the pose callback, "
                                      "so that lockstep runs and replays are deterministic",
                               read_only=True),
+    "realtime_priority": Spec(0, "SCHED_FIFO priority of the thread that takes the joint states and object poses and "
+                                 "runs the cycle (1-99), as a real arm's control loop runs (libfranka, franka_ros2: "
+                                 "a PREEMPT_RT kernel and an rtprio limit for the user); 0: the normal policy. Not "
+                                 "permitted by the system: a warning, and the normal policy",
+                              low=0, high=99, read_only=True),
     **DESCRIPTION_SPECS,
 }
 #: ``name -> (default, description)``, as test_nodes reads it.
@@ -348,7 +353,8 @@ class ControllerNode(Node):
         topics = [Topic(PoseStamped, f"{name}/pose", functools.partial(self._on_pose, name), SENSOR)
                   for name in self._frames]
         self._dedicated = DedicatedSubscriptions(
-            self, [*topics, Topic(JointState, "joint_states", self._on_joint_state, RELIABLE)], self._callback_lock)
+            self, [*topics, Topic(JointState, "joint_states", self._on_joint_state, RELIABLE)], self._callback_lock,
+            priority=value("realtime_priority"))
         *pose_topics, self._joint_topic = self._dedicated.topic_names
         self._pose_topics = dict(zip(self._frames, pose_topics))
         self.get_logger().info(f"waiting for a model on {self._model_topic}, joint states on {self._joint_topic} "

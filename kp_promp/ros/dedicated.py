@@ -46,6 +46,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.type_support import check_for_type_support
 
+from kp_promp.runtime import REALTIME_PRIORITIES, realtime_scheduling
+
 __all__ = ["DedicatedSubscriptions", "Topic", "serialized"]
 
 _WAKE_NS = 100_000_000  # the thread also looks at the context's state this often (a shutdown elsewhere)
@@ -103,12 +105,17 @@ class DedicatedSubscriptions:
         then costs one take, not one per topic before it.
     gather : s to sleep after the messages of a wake are handled, so that the next wake finds several
         (a recorder, for which latency does not matter: a wake costs more than a take). 0: none.
+    priority : SCHED_FIFO priority of the thread (:func:`kp_promp.runtime.realtime_scheduling`), 0: the
+        normal policy. Refused by the system: a warning, and the thread runs under the normal policy.
     """
 
     def __init__(self, node: Node, topics: Sequence[Topic], lock: threading.Lock | threading.RLock | None = None,
-                 ordered: bool = True, gather: float = 0.0):
+                 ordered: bool = True, gather: float = 0.0, priority: int = 0):
         if not topics:
             raise ValueError("topics: name at least one")
+        if not REALTIME_PRIORITIES[0] <= priority <= REALTIME_PRIORITIES[1]:
+            raise ValueError(f"priority: {priority} is outside {REALTIME_PRIORITIES}")
+        self._priority = priority
         self._node = node
         self._lock = lock
         self._ordered = ordered
@@ -231,6 +238,8 @@ class DedicatedSubscriptions:
         return [entry for entry in entries if entry.handle.pointer in ready]
 
     def _run(self) -> None:
+        if (problem := realtime_scheduling(self._priority)) is not None:
+            self._node.get_logger().warning(f"{self.topic_names}: {problem}; the thread runs under the normal policy")
         context = self._node.context
         wait_set, size = None, -1
         while not self._stopping.is_set() and context.ok():
