@@ -42,7 +42,7 @@ from kp_promp.robot import PandaModel  # noqa: E402
 from kp_promp.runtime import single_threaded_blas  # noqa: E402
 from kp_promp.skill import ControllerGains, SkillController  # noqa: E402
 from kp_promp.timing import time_optimal_timing  # noqa: E402
-from kp_promp.transforms import Pose, PoseFilter  # noqa: E402
+from kp_promp.transforms import Pose  # noqa: E402
 
 REPEATS = 40
 
@@ -50,49 +50,17 @@ REPEATS = 40
 def handover_run(retiming: bool) -> tuple[np.ndarray, SkillController]:
     """Reference states (cycles, 3, 3) of the handover replayed into the core, as the node feeds it."""
     from kp_promp.ros.bag import read_messages
-    from kp_promp.ros.common import frame_pose_from_msg, stamp_seconds
     from kp_promp.ros.demo import run_events
-    model = KPModel.load(ROOT / "bags" / "model.json")
-    drill, skill, reset, last, states = PoseFilter(0.1), None, False, None, []
+    from kp_promp.ros.replay import replay_cycles
+    bag = ROOT / "bags" / "handover.mcap"
     # the run starts at the state its started event names (the sim's reset: its clock runs on)
-    start = run_events([json.loads(m.data) for _, m, _ in read_messages(ROOT / "bags" / "handover.mcap",
-                                                                        ["/kp_controller/events"])])[0]["stamp"]
-    for topic, message, _ in read_messages(ROOT / "bags" / "handover.mcap", ["/joint_states", "/drill/pose"]):
-        if topic == "/drill/pose":
-            pose, stamp = frame_pose_from_msg(message, "drill"), stamp_seconds(message.header)
-            if skill is None:  # idle: taken as it comes, filtered during the run (as kp_controller does)
-                drill.restart(pose, stamp)
-            else:
-                skill.set_frames({"drill": drill.update(pose, stamp)})
-            continue
-        state = _arm_state(message, stamp_seconds(message.header))
-        reset = reset or state.stamp == start
-        if skill is None and reset and drill.pose is not None:
-            skill = SkillController(model, ControllerGains(payload_mass=1.0), PandaModel(), retiming=retiming)
-            skill.start(state.q, state.dq, {"drill": drill.pose})
-        if skill is None or (last is not None and state.stamp <= last):
-            continue
-        result = skill.step(state.q, state.dq, 0.001 if last is None else state.stamp - last, state.finger_width)
+    start = run_events([json.loads(m.data) for _, m, _ in read_messages(bag, ["/kp_controller/events"])])[0]["stamp"]
+    stream = ((topic, message) for topic, message, _ in read_messages(bag, ["/joint_states", "/drill/pose"]))
+    states, skill = [], None
+    for skill, _ in replay_cycles(stream, KPModel.load(ROOT / "bags" / "model.json"), start,
+                                  ControllerGains(payload_mass=1.0), retiming=retiming):
         states.append(skill.reference_state())
-        last = state.stamp
-        if result.done:
-            break
     return np.array(states), skill
-
-
-class _ArmState:
-    def __init__(self, q, dq, finger_width, stamp):
-        self.q, self.dq, self.finger_width, self.stamp = q, dq, finger_width, stamp
-
-
-def _arm_state(message, stamp: float) -> _ArmState:
-    """The arm joints of a recorded JointState by name, and the fingers' width."""
-    from kp_promp.robot import ARM_JOINTS
-    index = {name: i for i, name in enumerate(message.name)}
-    position, velocity = np.asarray(message.position, float), np.asarray(message.velocity, float)
-    arm = [index[j] for j in ARM_JOINTS]
-    fingers = [i for name, i in index.items() if "finger" in name]
-    return _ArmState(position[arm], velocity[arm], float(np.sum(position[fingers])), stamp)
 
 
 def pushed_run(retiming: bool) -> tuple[np.ndarray, SkillController]:

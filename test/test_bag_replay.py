@@ -22,11 +22,11 @@ from std_srvs.srv import Trigger
 from kp_promp.demonstration import Demonstration, load_demonstrations
 from kp_promp.model import KPModel, Regularization, learn
 from kp_promp.ros.bag import read_messages
-from kp_promp.robot import PandaModel
-from kp_promp.ros.common import EVENT_LOG, LATCHED, RELIABLE, arm_state, frame_pose_from_msg, stamp_seconds
+from kp_promp.ros.common import EVENT_LOG, LATCHED, RELIABLE, stamp_seconds
 from kp_promp.ros.demo import run_events
-from kp_promp.skill import ControllerGains, SkillController
-from kp_promp.transforms import Pose, PoseFilter
+from kp_promp.ros.replay import replay_cycles
+from kp_promp.skill import ControllerGains
+from kp_promp.transforms import Pose
 from numerics import assert_documents_close, perturbed_by_ulps
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
@@ -209,39 +209,12 @@ def run_start() -> float:
     return events[0]["stamp"]
 
 
-def commands_in_process(stream, perturb=lambda values: values) -> np.ndarray:
-    """The handover's commands (n, 7) from the core alone, fed as the node feeds it.
-
-    Poses are taken as they come before the run, filtered and fused in log order during it; the run
-    starts at the first joint state stamped as
-    the run's ``started`` event (the sim's reset) once a drill pose is in, and each state with a
-    newer stamp is one cycle, its ``q`` and ``dq`` passed through ``perturb`` first.
-    """
-    model = KPModel.load(BAGS / "model.json")
-    drill, skill, reset, last_stamp, commands = PoseFilter(0.1), None, False, None, []
-    start = run_start()
-    for topic, message in stream:
-        if topic == "/drill/pose":
-            pose, stamp = frame_pose_from_msg(message, "drill"), stamp_seconds(message.header)
-            if skill is None:  # idle: taken as it comes, filtered during the run (as kp_controller does)
-                drill.restart(pose, stamp)
-            else:
-                skill.set_frames({"drill": drill.update(pose, stamp)})
-            continue
-        state = arm_state(message)
-        reset = reset or state.stamp == start
-        if skill is None and reset and drill.pose is not None:
-            skill = SkillController(model, ControllerGains(payload_mass=1.0), PandaModel())
-            skill.start(state.q, state.dq, {"drill": drill.pose})
-        if skill is None or (last_stamp is not None and state.stamp <= last_stamp):
-            continue
-        dt = 0.001 if last_stamp is None else state.stamp - last_stamp
-        result = skill.step(perturb(state.q), perturb(state.dq), dt, state.finger_width)
-        commands.append(result.torque)
-        last_stamp = state.stamp
-        if result.done:
-            break
-    return np.array(commands)
+def commands_in_process(stream, perturb=None) -> np.ndarray:
+    """The handover's commands (n, 7) from the core alone, fed as the node feeds it (kp_promp.ros.replay), each
+    cycle's ``q`` and ``dq`` passed through ``perturb`` first."""
+    cycles = replay_cycles(stream, KPModel.load(BAGS / "model.json"), run_start(), ControllerGains(payload_mass=1.0),
+                           perturb=perturb)
+    return np.array([result.torque for _, result in cycles])
 
 
 @pytest.fixture(scope="module")
