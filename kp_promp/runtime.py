@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 
-__all__ = ["realtime_scheduling", "single_threaded_blas"]
+__all__ = ["check_realtime_priority", "realtime_scheduling", "single_threaded_blas"]
 
 #: SCHED_FIFO priorities a thread may ask for (Linux: 1-99; 0 asks for none)
 REALTIME_PRIORITIES = (0, 99)
@@ -33,14 +33,19 @@ def single_threaded_blas():
     return _controller().limit(limits=1, user_api="blas")
 
 
+def check_realtime_priority(priority: int) -> None:
+    """Raise ValueError unless ``priority`` is one :func:`realtime_scheduling` takes (0-99)."""
+    if not REALTIME_PRIORITIES[0] <= priority <= REALTIME_PRIORITIES[1]:
+        raise ValueError(f"priority: {priority} is outside {REALTIME_PRIORITIES[0]}..{REALTIME_PRIORITIES[1]}")
+
+
 def realtime_scheduling(priority: int) -> str | None:
     """Run the calling thread under SCHED_FIFO at ``priority`` (1-99; 0: leave it as it is).
 
     Returns None on success (or for 0), else why not, e.g. the permission that is missing:
     the caller warns and runs on under the normal policy.
     """
-    if not REALTIME_PRIORITIES[0] <= priority <= REALTIME_PRIORITIES[1]:
-        raise ValueError(f"priority: {priority} is outside {REALTIME_PRIORITIES[0]}..{REALTIME_PRIORITIES[1]}")
+    check_realtime_priority(priority)
     if priority == 0:
         return None
     if not hasattr(os, "sched_setscheduler"):

@@ -46,7 +46,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.type_support import check_for_type_support
 
-from kp_promp.runtime import REALTIME_PRIORITIES, realtime_scheduling
+from kp_promp.runtime import check_realtime_priority, realtime_scheduling
 
 __all__ = ["DedicatedSubscriptions", "Topic", "serialized"]
 
@@ -113,8 +113,7 @@ class DedicatedSubscriptions:
                  ordered: bool = True, gather: float = 0.0, priority: int = 0):
         if not topics:
             raise ValueError("topics: name at least one")
-        if not REALTIME_PRIORITIES[0] <= priority <= REALTIME_PRIORITIES[1]:
-            raise ValueError(f"priority: {priority} is outside {REALTIME_PRIORITIES}")
+        check_realtime_priority(priority)  # here, not in the thread, which would only log it
         self._priority = priority
         self._node = node
         self._lock = lock
@@ -187,7 +186,8 @@ class DedicatedSubscriptions:
         wait_set = _rclpy.WaitSet(len(open_), 0, 0, 0, 0, 0, self._node.context.handle)
         deadline = time.monotonic() + timeout
         while open_ and time.monotonic() < deadline:
-            ready = self._wait(wait_set, open_, int(quiet * 1e9))
+            self._wait(wait_set, open_, int(quiet * 1e9))
+            ready = self._ready(wait_set, open_)
             if not ready:
                 return
             for entry in ready:
@@ -223,8 +223,8 @@ class DedicatedSubscriptions:
         except Exception:  # noqa: BLE001 - destroyed, or the context is shut down: the thread sees it within _WAKE_NS
             pass
 
-    def _wait(self, wait_set: Any, entries: Sequence[_Entry], timeout_ns: int, wake: Any = None) -> list[_Entry]:
-        """Wait (the interpreter lock released) until one of ``entries`` has a message; those that have."""
+    def _wait(self, wait_set: Any, entries: Sequence[_Entry], timeout_ns: int, wake: Any = None) -> None:
+        """Wait (the interpreter lock released) until one of ``entries`` has a message (or ``wake``)."""
         with contextlib.ExitStack() as in_use:  # none is destroyed while in use here
             wait_set.clear_entities()
             for entry in entries:
@@ -234,7 +234,11 @@ class DedicatedSubscriptions:
                 in_use.enter_context(wake)
                 wait_set.add_guard_condition(wake)
             wait_set.wait(timeout_ns)
-            ready = set(wait_set.get_ready_entities("subscription"))
+
+    @staticmethod
+    def _ready(wait_set: Any, entries: Sequence[_Entry]) -> list[_Entry]:
+        """Those of ``entries`` the last wait found with a message."""
+        ready = set(wait_set.get_ready_entities("subscription"))
         return [entry for entry in entries if entry.handle.pointer in ready]
 
     def _run(self) -> None:
@@ -248,11 +252,11 @@ class DedicatedSubscriptions:
                     entries = list(self._entries)
                 if len(entries) != size:
                     wait_set, size = _rclpy.WaitSet(len(entries), 1, 0, 0, 0, 0, context.handle), len(entries)
-                ready = self._wait(wait_set, entries, _WAKE_NS, self._wake)
+                self._wait(wait_set, entries, _WAKE_NS, self._wake)
                 if self._ordered:
                     while self._take_first_pending(entries):
                         pass
-                elif ready:  # (not a wake by add() or a stop)
+                elif ready := self._ready(wait_set, entries):  # (not a wake by add() or a stop)
                     while ready and not self._stopping.is_set():
                         ready = [entry for entry in ready if self._take(entry)]
                     if self._gather > 0.0:

@@ -67,8 +67,9 @@ publisher appearing later with a weaker offer is warned about (its messages cann
 The subscriptions are served by a thread of their own (:class:`~kp_promp.ros.dedicated.DedicatedSubscriptions`,
 topics taking turns), not by the node's executor, which spends some 0.15 ms per message on its wait
 set: the robot's 1 kHz streams cost this process a fraction of that, so it keeps up on a loaded
-machine (``benchmarks/bench_recorder.py``); the executor keeps discovery, the flush timer and the
-subscriptions' events. They take the serialized CDR bytes (``raw``), which are written unchanged. Log
+machine (``benchmarks/bench_recorder.py``); the executor keeps discovery (which also polls the
+messages lost in transport) and the flush timer. They take the serialized CDR bytes (``raw``),
+which are written unchanged. Log
 time is the middleware's receive timestamp (unless ``use_sim_time`` or ``log_time`` say otherwise)
 and publish time the publisher's source timestamp (rosbag2 Jazzy). SIGINT and SIGTERM stop
 recording, write what had arrived, close the file with its summary and index, report the messages
