@@ -28,7 +28,10 @@ of ``SkillController(compiled=False)`` (the reference), ``compiled`` that of
      spinning (a diagnostic: how much of the cycle's time is the wake-up from sleep);
    - ``compiled, background, SCHED_FIFO``: the loop's thread at SCHED_FIFO 50, as
      ``kp_controller -p realtime_priority:=50`` runs its 1 kHz thread (the worker keeps the normal
-     policy); where the system does not permit it, the variant says so and runs under the normal one.
+     policy); where the system does not permit it, the variant says so and runs under the normal one;
+   - ``compiled, background, PM QoS 0``: a CPU latency request of 0 us held during the run
+     (``kp_controller -p cpu_dma_latency:=0``): the CPUs poll instead of halting between cycles;
+     and ``compiled, background, SCHED_FIFO, PM QoS 0``, both, as a real arm's set-up would run.
 
    Each cycle is the pose callback (when a pose comes) and ``step``; every cycle is timed,
    including the first cycle that uses a new fusion. Also printed: the latency from the
@@ -63,19 +66,23 @@ from synthetic import demo_set, drill_pose  # noqa: E402
 from kp_promp import kernels  # noqa: E402
 from kp_promp.model import learn  # noqa: E402
 from kp_promp.robot import READY_CONFIGURATION, PandaModel  # noqa: E402
-from kp_promp.runtime import realtime_scheduling, single_threaded_blas  # noqa: E402
+from kp_promp.runtime import realtime_scheduling, request_cpu_latency, single_threaded_blas  # noqa: E402
 from kp_promp.skill import SkillController  # noqa: E402
 
 BLOCK = 2000  # cycles of one run of a variant
 TIGHT_CYCLES = 3000
 CAMERA_EVERY = 33  # 30 Hz at 1 kHz
 SPIN = 2e-4  # s before the period that the spinning variant stops sleeping
-#: name: (compiled, background, re-timing, spin, SCHED_FIFO priority)
-VARIANTS = {"numpy, inline": (False, False, False, False, 0), "numpy, background": (False, True, False, False, 0),
-            "compiled, inline": (True, False, False, False, 0), "compiled, background": (True, True, False, False, 0),
-            "compiled, background, re-timing": (True, True, True, False, 0),
-            "compiled, background, spin": (True, True, False, True, 0),
-            "compiled, background, SCHED_FIFO": (True, True, False, False, 50)}
+#: name: (compiled, background, re-timing, spin, SCHED_FIFO priority, PM QoS CPU latency (us, -1: none))
+VARIANTS = {"numpy, inline": (False, False, False, False, 0, -1),
+            "numpy, background": (False, True, False, False, 0, -1),
+            "compiled, inline": (True, False, False, False, 0, -1),
+            "compiled, background": (True, True, False, False, 0, -1),
+            "compiled, background, re-timing": (True, True, True, False, 0, -1),
+            "compiled, background, spin": (True, True, False, True, 0, -1),
+            "compiled, background, SCHED_FIFO": (True, True, False, False, 50, -1),
+            "compiled, background, PM QoS 0": (True, True, False, False, 0, 0),
+            "compiled, background, SCHED_FIFO, PM QoS 0": (True, True, False, False, 50, 0)}
 START = {"drill": drill_pose(0.5, -0.3, 0.3)}
 
 
@@ -107,12 +114,15 @@ def tight_loop(model, robot, compiled: bool) -> dict[str, np.ndarray]:
 
 
 def paced_loop(model, robot, compiled: bool, background: bool, retiming: bool, spin: bool,
-               priority: int) -> dict[str, np.ndarray]:
+               priority: int, cpu_latency: int) -> dict[str, np.ndarray]:
     """One run of ``BLOCK`` cycles at 1 kHz: cycle times and latencies (us), which cycles first used a new
     fusion, were preempted or blocked."""
     controller = SkillController(model, robot=robot, background=background, retiming=retiming, compiled=compiled)
     if (problem := realtime_scheduling(priority)) is not None:  # after the worker started: it keeps the normal policy
         print(f"  (SCHED_FIFO: {problem}; this run is under the normal policy)")
+    request, problem = request_cpu_latency(cpu_latency)
+    if problem is not None:
+        print(f"  ({problem}; this run is without it)")
     q, dq, dt = READY_CONFIGURATION.copy(), np.zeros(7), 0.001
     controller.start(q, dq, START)
     poses = drifting_poses(BLOCK)
@@ -145,6 +155,8 @@ def paced_loop(model, robot, compiled: bool, background: bool, retiming: bool, s
         dq = dq + ddq * dt
         q = q + dq * dt
     controller.close()
+    if request is not None:
+        request.close()
     os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     return {"cycle": np.array(cycles) * 1e6, "latency": np.array(latency) * 1e6, "first_use": np.array(first_use),
             "preempted": np.array(preempted), "blocked": np.array(blocked), "missed": np.array([missed])}
@@ -185,10 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     for name in VARIANTS:
         merged = results[name] = {key: np.concatenate([run[key] for run in runs[name]]) for key in runs[name][0]}
-        print(f"  {name:32s} every cycle: {percentiles(merged['cycle'])}")
-        print(f"  {'':32s} first cycle on a new fusion ({merged['first_use'].sum()}): "
+        print(f"  {name:42s} every cycle: {percentiles(merged['cycle'])}")
+        print(f"  {'':42s} first cycle on a new fusion ({merged['first_use'].sum()}): "
               f"{percentiles(merged['cycle'][merged['first_use']])}")
-        print(f"  {'':32s} period start to cycle end: {percentiles(merged['latency'])}; preempted "
+        print(f"  {'':42s} period start to cycle end: {percentiles(merged['latency'])}; preempted "
               f"{100 * merged['preempted'].mean():.1f} %, blocked {100 * merged['blocked'].mean():.2f} % of cycles; "
               f"{merged['missed'].sum()} periods missed")
     new, old = results["compiled, background"]["cycle"], results["numpy, background"]["cycle"]
@@ -198,10 +210,12 @@ def main(argv: list[str] | None = None) -> int:
           f"p99 {p99 / np.percentile(old, 99):.2f}, p99.9 {p999 / np.percentile(old, 99.9):.2f}; against numpy, "
           f"inline: p99 {p99 / np.percentile(inline, 99):.2f}; p99 / 250 us goal = {p99 / 250:.2f}, "
           f"p99.9 / 400 us goal = {p999 / 400:.2f}")
-    fifo = results["compiled, background, SCHED_FIFO"]["cycle"]
-    f99, f999 = np.percentile(fifo, 99), np.percentile(fifo, 99.9)
-    print(f"compiled, background, SCHED_FIFO against the normal policy: p99 {f99 / p99:.2f}, p99.9 {f999 / p999:.2f}; "
-          f"p99 / 250 us goal = {f99 / 250:.2f}, p99.9 / 400 us goal = {f999 / 400:.2f}")
+    for name in ("compiled, background, SCHED_FIFO", "compiled, background, PM QoS 0",
+                 "compiled, background, SCHED_FIFO, PM QoS 0"):
+        cycle = results[name]["cycle"]
+        c99, c999 = np.percentile(cycle, 99), np.percentile(cycle, 99.9)
+        print(f"{name} against compiled, background: p99 {c99 / p99:.2f}, p99.9 {c999 / p999:.2f}; "
+              f"p99 / 250 us goal = {c99 / 250:.2f}, p99.9 / 400 us goal = {c999 / 400:.2f}")
     return 0
 
 

@@ -14,10 +14,12 @@ periods next to the goals (p99.9 < 1 ms, < 0.1 % missed).
 
 ``--background-fusion`` starts the controller with ``background_fusion:=true`` (the fusion after
 each camera pose on its worker thread instead of in the pose callback). ``--realtime-priority N``
-runs the 1 kHz threads of both processes under SCHED_FIFO N (their ``realtime_priority``).
+runs the 1 kHz threads of both processes under SCHED_FIFO N (their ``realtime_priority``);
+``--cpu-dma-latency US`` makes both hold a PM QoS request (their ``cpu_dma_latency``: 0 keeps
+the CPUs polling instead of halting while they wait).
 
 Usage: ``.venv/bin/python benchmarks/bench_realtime.py [--seconds 60] [--background-fusion]
-[--realtime-priority N]``
+[--realtime-priority N] [--cpu-dma-latency US]``
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--background-fusion", action="store_true", help="kp_controller's background_fusion:=true")
     parser.add_argument("--realtime-priority", type=int, default=0, help="realtime_priority of sim and controller")
+    parser.add_argument("--cpu-dma-latency", type=int, default=-1, help="cpu_dma_latency (us) of sim and controller")
     args = parser.parse_args()
     domain = claim_domain()
     from std_msgs.msg import String
@@ -52,12 +55,12 @@ def main() -> int:
     from kp_promp.ros.common import LATCHED, RELIABLE
 
     bin_dir = Path(sys.executable).parent
-    priority = ["-p", f"realtime_priority:={args.realtime_priority}"]
+    realtime = ["-p", f"realtime_priority:={args.realtime_priority}", "-p", f"cpu_dma_latency:={args.cpu_dma_latency}"]
     processes = [subprocess.Popen([str(bin_dir / name), "--ros-args", *extra], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.STDOUT)
                  for name, extra in (("sim_bridge", ["-p", "mode:=realtime", "-p", "scenario:=demo1",
-                                                     "-p", "report_period:=1.0", *priority]),
-                                     ("kp_controller", ["-p", "payload_mass:=1.0", *priority, "-p",
+                                                     "-p", "report_period:=1.0", *realtime]),
+                                     ("kp_controller", ["-p", "payload_mass:=1.0", *realtime, "-p",
                                                         f"background_fusion:={str(args.background_fusion).lower()}"]))]
     client = RosClient("bench_realtime")
     windows, ends = [], []

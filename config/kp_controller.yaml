@@ -60,6 +60,8 @@ kp_controller:
     background_fusion: false
     # SCHED_FIFO priority of the thread that takes the joint states and object poses and runs the cycle (1-99), as a real arm's control loop runs (libfranka, franka_ros2: a PREEMPT_RT kernel and an rtprio limit for the user); 0: the normal policy. Not permitted by the system: a warning, and the normal policy [0 <= value <= 99; read-only]
     realtime_priority: 0
+    # us: while the node runs, no CPU enters an idle state slower than this to wake from (a PM QoS request on /dev/cpu_dma_latency, as cyclictest makes; 0: the CPUs poll instead of halting, the fastest wake-up for the 1 kHz thread, and the most power); it holds for the whole machine; -1: no request. Not permitted by the system: a warning [-1 <= value <= 2000000000; read-only]
+    cpu_dma_latency: -1
     # prefix of the joint and link names: panda or fr3 (franka_ros2's FR3) (read-only)
     joint_prefix: panda
     # the robot's URDF; empty: the robot_description topic when one is published, else the bundled Panda (read-only)

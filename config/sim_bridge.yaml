@@ -55,6 +55,8 @@ sim_bridge:
     ground_truth_rate: 30.0
     # SCHED_FIFO priority (1-99) of the physics thread and of the thread that takes the effort commands, as on a real arm's controller (a PREEMPT_RT kernel and an rtprio limit for the user); 0: the normal policy. Not permitted by the system: a warning, and the normal policy [0 <= value <= 99; read-only]
     realtime_priority: 0
+    # us: while the node runs, no CPU enters an idle state slower than this to wake from (a PM QoS request on /dev/cpu_dma_latency, as cyclictest makes; 0: the CPUs poll instead of halting, the fastest wake-up for the 1 kHz thread, and the most power); it holds for the whole machine; -1: no request. Not permitted by the system: a warning [-1 <= value <= 2000000000; read-only]
+    cpu_dma_latency: -1
     # open MuJoCo's passive viewer (needs a display; headless with a warning without) [read-only]
     viewer: false
     # the recorder node whose start_demo, insert_here and finish_demo the viewer's Home, Insert and End keys call [read-only]

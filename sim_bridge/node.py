@@ -140,7 +140,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
-from kp_promp.ros.common import ThrottledLog, run_node
+from kp_promp.ros.common import CPU_LATENCY_SPEC, ThrottledLog, hold_cpu_latency, run_node
 from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.runtime import realtime_scheduling
@@ -215,6 +215,7 @@ PARAMETERS: dict[str, Spec] = {
                                  "the effort commands, as on a real arm's controller (a PREEMPT_RT kernel and an "
                                  "rtprio limit for the user); 0: the normal policy. Not permitted by the system: "
                                  "a warning, and the normal policy", low=0, high=99, read_only=True),
+    "cpu_dma_latency": CPU_LATENCY_SPEC,
     "viewer": Spec(False, "open MuJoCo's passive viewer (needs a display; headless with a warning without)",
                    read_only=True),
     "recorder": Spec("kp_recorder", "the recorder node whose start_demo, insert_here and finish_demo the "
@@ -280,6 +281,7 @@ class SimBridgeNode(Node):
         self._truth_period = self._period_of(self._settings["ground_truth_rate"])
         self._next_truth = 0.0
         self._divergences = 0  # of the scene's, reported so far
+        self._cpu_latency = hold_cpu_latency(self, self._settings["cpu_dma_latency"])
         # the 1 kHz path on a thread of its own (kp_promp.ros.dedicated); _on_command takes the lock itself
         self._commands = DedicatedSubscriptions(
             self, [Topic(Float64MultiArray, "effort_controller/commands", self._on_command, _RELIABLE)],
@@ -620,6 +622,8 @@ class SimBridgeNode(Node):
         self._stop.set()
         self._commands.destroy()
         self._pacer.join(timeout=2.0)
+        if self._cpu_latency is not None:
+            self._cpu_latency.close()
         if self._viewer is not None:
             self._viewer.close()
 

@@ -86,6 +86,28 @@ def realtime_permitted() -> bool:
     return result[0]
 
 
+def holds_cpu_latency_request(pid: int) -> bool:
+    """Whether process ``pid`` has the PM QoS device open (kp_promp.runtime.request_cpu_latency): a request in force."""
+    from kp_promp.runtime import CPU_LATENCY_DEVICE
+    links = []
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            links.append(os.readlink(f"/proc/{pid}/fd/{fd}"))
+        except FileNotFoundError:  # closed meanwhile
+            pass
+    return CPU_LATENCY_DEVICE in links
+
+
+def cpu_latency_permitted() -> bool:
+    """Whether this machine lets this user make a PM QoS CPU latency request (tried and ended at once)."""
+    from kp_promp.runtime import request_cpu_latency
+    request, _ = request_cpu_latency(0)
+    if request is None:
+        return False
+    request.close()
+    return True
+
+
 def fifo_priorities(pid: int) -> list[int]:
     """The SCHED_FIFO priorities of the threads of process ``pid`` that run under that policy."""
     priorities = []

@@ -28,7 +28,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
-from ros_testing import fifo_priorities, node_lines, realtime_permitted
+from ros_testing import (cpu_latency_permitted, fifo_priorities, holds_cpu_latency_request, node_lines,
+                         realtime_permitted)
 from synthetic import demo_set
 
 from kp_promp.model import KPModel, learn
@@ -304,15 +305,22 @@ def test_a_signal_stops_safely_then_exits(ros, launch, long_model, signals):
     assert "Traceback" not in controller.output()
 
 
-def test_the_1khz_thread_runs_at_the_realtime_priority_asked_for(ros, launch):
-    """realtime_priority:=7: the thread of the joint states and the cycle (one, no other) is SCHED_FIFO 7, or the
-    node warns that the system does not permit it and runs on."""
-    controller = Controller(ros, launch, "-p", "realtime_priority:=7")
+def test_the_1khz_thread_runs_at_the_realtime_priority_and_cpu_latency_asked_for(ros, launch):
+    """realtime_priority:=7: the thread of the joint states and the cycle (one, no other) is SCHED_FIFO 7;
+    cpu_dma_latency:=0: the node holds a PM QoS request; or for each, the node warns that the system does not
+    permit it and runs on."""
+    controller = Controller(ros, launch, "-p", "realtime_priority:=7", "-p", "cpu_dma_latency:=0")
     if realtime_permitted():
         assert ros.spin_until(lambda: fifo_priorities(controller.process.pid) == [7], 15.0), controller.output()
     else:
         assert ros.spin_until(lambda: "the thread runs under the normal policy" in controller.output(), 15.0)
         assert fifo_priorities(controller.process.pid) == []
+    if cpu_latency_permitted():
+        assert holds_cpu_latency_request(controller.process.pid), controller.output()
+        assert ros.spin_until(lambda: "CPU wake-up latency held at 0 us" in controller.output(), 15.0)
+    else:
+        assert ros.spin_until(lambda: "the CPUs may halt between cycles" in controller.output(), 15.0)
+        assert not holds_cpu_latency_request(controller.process.pid)
     assert controller.process.stop(signal.SIGINT) == 0, controller.output()
 
 

@@ -18,7 +18,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from ros_testing import fifo_priorities, realtime_permitted
+from ros_testing import cpu_latency_permitted, fifo_priorities, holds_cpu_latency_request, realtime_permitted
 
 from kp_promp.robot import PandaModel
 from sim_bridge.camera import CameraConfig
@@ -196,16 +196,24 @@ def test_realtime_sim_publishes_how_the_controller_kept_up(ros, launch):
     assert all(0.0 < latency < 1e6 * (end - begin) for latency in answered["latency_us"])
 
 
-def test_the_physics_and_command_threads_run_at_the_realtime_priority_asked_for(ros, launch):
-    """realtime_priority:=5: the physics thread and the command thread are SCHED_FIFO 5 (no other thread is), or
-    the sim warns that the system does not permit it and runs on."""
-    sim = launch("sim_bridge", "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=5")
+def test_the_physics_and_command_threads_run_at_the_realtime_priority_and_cpu_latency_asked_for(ros, launch):
+    """realtime_priority:=5: the physics thread and the command thread are SCHED_FIFO 5 (no other thread is);
+    cpu_dma_latency:=0: the sim holds a PM QoS request; or for each, the sim warns that the system does not
+    permit it and runs on."""
+    sim = launch("sim_bridge", "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=5",
+                 "-p", "cpu_dma_latency:=0")
     JointStates(ros).wait()
     if realtime_permitted():
         assert ros.spin_until(lambda: fifo_priorities(sim.pid) == [5, 5], 15.0), sim.output()
     else:
         assert ros.spin_until(lambda: sim.output().count("runs under the normal policy") == 2, 15.0), sim.output()
         assert fifo_priorities(sim.pid) == []
+    if cpu_latency_permitted():
+        assert holds_cpu_latency_request(sim.pid), sim.output()
+        assert ros.spin_until(lambda: "CPU wake-up latency held at 0 us" in sim.output(), 15.0), sim.output()
+    else:
+        assert ros.spin_until(lambda: "the CPUs may halt between cycles" in sim.output(), 15.0), sim.output()
+        assert not holds_cpu_latency_request(sim.pid)
     assert sim.stop(signal.SIGINT) == 0, sim.output()
 
 

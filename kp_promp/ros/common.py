@@ -30,6 +30,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from kp_promp.robot import BASE_FRAME, PANDA_NAMES, FrankaNames
+from kp_promp.ros.parameters import Spec
+from kp_promp.runtime import CPU_LATENCIES, CpuLatencyRequest, request_cpu_latency
 from kp_promp.transforms import Pose
 from kp_promp.validation import plausible_position
 
@@ -146,6 +148,25 @@ class ThrottledLog:
             self._last[kind] = now
         else:
             self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
+
+
+#: The PM QoS request of the nodes with a 1 kHz thread (:func:`kp_promp.runtime.request_cpu_latency`)
+CPU_LATENCY_SPEC = Spec(-1, "us: while the node runs, no CPU enters an idle state slower than this to wake from "
+                            "(a PM QoS request on /dev/cpu_dma_latency, as cyclictest makes; 0: the CPUs poll "
+                            "instead of halting, the fastest wake-up for the 1 kHz thread, and the most power); it "
+                            "holds for the whole machine; -1: no request. Not permitted by the system: a warning",
+                        low=CPU_LATENCIES[0], high=CPU_LATENCIES[1], read_only=True)
+
+
+def hold_cpu_latency(node: Node, microseconds: int) -> CpuLatencyRequest | None:
+    """The node's PM QoS request (:data:`CPU_LATENCY_SPEC`; close it with the node), or None after a
+    warning saying why not (or for -1)."""
+    request, problem = request_cpu_latency(microseconds)
+    if problem is not None:
+        node.get_logger().warning(f"{problem}; the CPUs may halt between cycles (slower wake-ups)")
+    elif request is not None:
+        node.get_logger().info(f"CPU wake-up latency held at {microseconds} us while this node runs")
+    return request
 
 
 def run_node(factory: Callable[[], Node], name: str, argv: list[str] | None = None) -> int:
