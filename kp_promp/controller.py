@@ -46,7 +46,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from kp_promp import kernels
 from kp_promp.basis import OptimalBasis
 from kp_promp.distribution import Gaussian
 from kp_promp.linalg import solve_spd, symmetric_eigh
@@ -93,7 +92,9 @@ class TrajectoryTracker:
         # constant per cycle: [K D] (d, 2d) and [K D I] (d, 3d)
         self._design = np.hstack([self.stiffness, self.damping])
         self._gain_rows = np.hstack([self.stiffness, self.damping, np.eye(d)])
-        self._gain_bound_array = np.array(self.gain_bounds, dtype=float)  # (2, 2), for kernels.tracking_command
+        #: what :func:`kp_promp.kernels.cycle_accelerations` takes of the tracker: noise, [K D], [K D I], gain bounds
+        self.kernel_constants = (np.ascontiguousarray(self.noise), self._design, self._gain_rows,
+                                 np.array(self.gain_bounds, dtype=float))
 
     def basis_matrices(self, t: float, hold: bool = False, basis: OptimalBasis | None = None,
                        rate: tuple[float, float] | None = None) -> tuple[NDArray, NDArray, NDArray]:
@@ -122,21 +123,15 @@ class TrajectoryTracker:
         return self.basis.expand(self.rows(t, hold, basis, rate))
 
     def command(self, weights: Gaussian, t: float, y: NDArray, yd: NDArray, hold: bool = False,
-                basis: OptimalBasis | None = None, rate: tuple[float, float] | None = None,
-                compiled: bool = False) -> TrackingCommand:
+                basis: OptimalBasis | None = None, rate: tuple[float, float] | None = None) -> TrackingCommand:
         """Mean acceleration ``mu_a|x`` (eq. 8, bounded gains) at phase ``t`` for ``(y, yd)``.
 
         With ``hold`` the reference velocity and acceleration are zero (resting at a
         knot or after the end). ``weights`` are those of ``basis`` (default: the tracker's);
-        ``rate`` that of the phase (see :meth:`basis_matrices`). ``compiled``: by
-        :func:`kp_promp.kernels.tracking_command` (ready kernels required; the same to rounding).
+        ``rate`` that of the phase (see :meth:`basis_matrices`). The compiled cycle does the same
+        in :func:`kp_promp.kernels.cycle_accelerations` (on :attr:`kernel_constants`).
         """
         d = self.basis.n_dof
-        if compiled:
-            acceleration, reference, prior = kernels.tracking_command(
-                self.rows(t, hold, basis, rate), weights.mean, weights.covariance, y, yd, self.noise, self._design,
-                self._gain_rows, self._gain_bound_array)
-            return TrackingCommand(acceleration, reference[:d], reference[d:], prior[:d])
         prior, reference, gains, innovation = self._eq9(weights, self._expanded(t, hold, basis, rate), y, yd)
         acceleration = prior[2 * d:] - _bounded(gains, self.gain_bounds) @ innovation
         return TrackingCommand(acceleration, reference[:d], reference[d:], prior[:d])

@@ -254,12 +254,16 @@ class FramedMixture:
         n_weights = 3 * self.weight_blocks[0]
         return np.arange(n_weights, n_weights + self.context_dim)
 
-    def frame_poses(self, poses: Mapping[str, Pose]) -> dict[str, Pose]:
-        """The pose of every model frame (base is the identity); refuses missing ones."""
+    def check_frame_poses(self, poses: Mapping[str, Pose]) -> None:
+        """Refuse (ValueError) poses that miss one of the model's frames (base needs none)."""
         missing = [f for f in self.frames if f != BASE and f not in poses]
         if missing:
             raise ValueError(f"frame poses: the model needs the pose of {missing} "
                              f"(it was learned in {list(self.frames)})")
+
+    def frame_poses(self, poses: Mapping[str, Pose]) -> dict[str, Pose]:
+        """The pose of every model frame (base is the identity); refuses missing ones."""
+        self.check_frame_poses(poses)
         return {f: Pose.identity() if f == BASE else poses[f] for f in self.frames}
 
     def _check_context(self, context: ArrayLike | None) -> NDArray:

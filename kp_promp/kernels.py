@@ -8,11 +8,14 @@ interpreter lock, about 0.45 ms. With ``numba`` these kernels do the same arithm
 compiled and without the interpreter lock (``nogil``), so that a fusion on a worker thread
 does not hold up the 1 kHz control thread.
 
-The control cycle (:meth:`kp_promp.skill.SkillController.step` with ``compiled=True``): the
-conditioning and bounded gains of eq. 7-9 (:meth:`kp_promp.controller.TrajectoryTracker.command`),
+The control cycle (:meth:`kp_promp.skill.SkillController.step` with ``compiled=True``): from the
+kinematics to the joint accelerations, one call (:func:`cycle_accelerations`): the hand's twist,
+the conditioning and bounded gains of eq. 7-9 (:meth:`kp_promp.controller.TrajectoryTracker.command`),
 the orientation target and eq. 10, and the joint-space composition with its safety bounds
-(``SkillController._compose``) are three kernels, about a hundred small numpy calls in all
-(measured: the cycle's CPU time falls to 0.36-0.49 of numpy's, ``benchmarks/bench_step.py --compiled``).
+(``SkillController._compose``), about a hundred small numpy calls in all (measured: the cycle's
+CPU time falls to 0.36-0.49 of numpy's, ``benchmarks/bench_step.py --compiled``). One call rather
+than one per step: each call from Python converts its arguments and returns boxed arrays, and
+after the CPU idled between two cycles every further interpreter step runs on cold caches.
 These keep the interpreter lock: a kernel that released it would hand it to a waiting worker
 thread, and the cycle would wait for it back (up to the 5 ms switch interval).
 
@@ -35,8 +38,7 @@ import threading
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["angular_acceleration", "composed_acceleration", "fuse_orientations", "ready", "rest_ratios",
-           "rotate_information", "tracking_command", "warm_up"]
+__all__ = ["cycle_accelerations", "fuse_orientations", "ready", "rest_ratios", "rotate_information", "warm_up"]
 
 _kernels: dict = {}
 _lock = threading.Lock()
@@ -76,14 +78,11 @@ def warm_up() -> bool:
 def _warm_up_the_cycle(compiled: dict) -> None:
     """Compile the control cycle's kernels for the argument types :mod:`kp_promp.skill` passes."""
     eye, n_basis = np.eye(3), 7
-    rows = np.ones((3, n_basis))
-    compiled["_tracking_command"](rows, np.zeros(3 * n_basis), np.eye(3 * n_basis), np.zeros(3), np.zeros(3),
-                                  np.eye(6), np.ones((3, 6)), np.ones((3, 9)), np.ones((2, 2)))
-    compiled["_angular_acceleration"](eye, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), eye, eye, np.zeros(3), 0.5,
-                                      eye, eye, 1.0, 1.0)
-    compiled["_composed_acceleration"](np.ones((6, 7)), np.zeros(6), np.zeros(6), np.zeros(7), np.zeros(7), np.ones(6),
-                                       np.eye(7), 1.0, np.zeros(7), np.ones(2), -np.ones(7), np.ones(7), np.ones(7),
-                                       1e-3, np.ones(3))
+    compiled["_cycle_accelerations"](
+        np.ones((3, n_basis)), np.zeros(3 * n_basis), np.eye(3 * n_basis), np.zeros(3), eye, np.ones((6, 7)),
+        np.zeros(6), np.zeros(7), np.zeros(7), np.array([0.0, 0.0, 0.0, 1.0]), eye, eye, np.zeros(3), 0.5,
+        np.eye(6), np.ones((3, 6)), np.ones((3, 9)), np.ones((2, 2)), eye, eye, 1.0, 1.0,
+        np.ones(6), np.eye(7), 1.0, np.zeros(7), np.ones(2), -np.ones(7), np.ones(7), np.ones(7), 1e-3, np.ones(3))
 
 
 def _compiled(function):
@@ -410,7 +409,7 @@ def _solve_spd(a, b):  # pragma: no cover - compiled
     return x
 
 
-@_holds_the_lock
+@_compiled
 def _tracking_command(rows, mean, covariance, y, yd, noise, design, gain_rows, gain_bounds):  # pragma: no cover
     """:meth:`kp_promp.controller.TrajectoryTracker.command` on the rows (3, B): ``Phi`` (3, d, B d) = rows kron I_d."""
     d = y.shape[0]
@@ -484,7 +483,7 @@ def _quat_from_matrix(m):  # pragma: no cover - compiled
     return q / norm if q[3] >= 0 else -q / norm
 
 
-@_holds_the_lock
+@_compiled
 def _angular_acceleration(rotation, omega, start_mean, start_covariance, end_covariance, rotvec, blend, gain,
                           error_covariance, max_angular_velocity, damping):  # pragma: no cover - compiled
     """The orientation target of :meth:`kp_promp.skill.SkillController._orientation_target` and eq. 10.
@@ -504,7 +503,7 @@ def _angular_acceleration(rotation, omega, start_mean, start_covariance, end_cov
     return -damping * (omega - omega_d), target
 
 
-@_holds_the_lock
+@_compiled
 def _composed_acceleration(jacobian, bias, task, q, dq, row_weights, posture_hessian, posture_weight, posture,
                            posture_gains, position_lower, position_upper, velocity_limit, dt,
                            bound_parameters):  # pragma: no cover - compiled
@@ -534,50 +533,61 @@ def _composed_acceleration(jacobian, bias, task, q, dq, row_weights, posture_hes
     return np.minimum(np.maximum(ddq, (-v_down - dq) / dt), (v_up - dq) / dt)
 
 
+@_holds_the_lock
+def _cycle_accelerations(rows, mean, covariance, position, rotation, jacobian, bias, q, dq, start_mean,
+                         start_covariance, end_covariance, rotvec, blend, noise, design, gain_rows, gain_bounds,
+                         orientation_gain, orientation_error, max_angular_velocity, orientation_damping, row_weights,
+                         posture_hessian, posture_weight, posture, posture_gains, position_lower, position_upper,
+                         velocity_limit, dt, bound_parameters):  # pragma: no cover - compiled
+    """:func:`cycle_accelerations`: the twist ``jacobian dq``, then the three tasks' kernels in the order of
+    :meth:`kp_promp.skill.SkillController.step`."""
+    n_rows, n_joints = jacobian.shape
+    twist = np.zeros(n_rows)
+    for r in range(n_rows):
+        for j in range(n_joints):
+            twist[r] += jacobian[r, j] * dq[j]
+    linear, reference, prior = _tracking_command(rows, mean, covariance, position, twist[:3], noise, design, gain_rows,
+                                                 gain_bounds)
+    angular, target = _angular_acceleration(rotation, twist[3:], start_mean, start_covariance, end_covariance, rotvec,
+                                            blend, orientation_gain, orientation_error, max_angular_velocity,
+                                            orientation_damping)
+    task = np.empty(n_rows)
+    task[:3], task[3:] = linear, angular
+    ddq = _composed_acceleration(jacobian, bias, task, q, dq, row_weights, posture_hessian, posture_weight, posture,
+                                 posture_gains, position_lower, position_upper, velocity_limit, dt, bound_parameters)
+    return ddq, reference, prior, target
+
+
 def _floats(array) -> NDArray:
     """A C-contiguous float64 array (the layout the kernels were compiled for: no compilation in the loop)."""
     return np.ascontiguousarray(array, dtype=float)
 
 
-def tracking_command(rows: NDArray, mean: NDArray, covariance: NDArray, y: NDArray, yd: NDArray, noise: NDArray,
-                     design: NDArray, gain_rows: NDArray, gain_bounds: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """Eq. 8-9 with bounded gains, as :meth:`kp_promp.controller.TrajectoryTracker.command`.
+def cycle_accelerations(rows: NDArray, mean: NDArray, covariance: NDArray, position: NDArray, rotation: NDArray,
+                        jacobian: NDArray, bias: NDArray, q: NDArray, dq: NDArray, start_mean: NDArray,
+                        start_covariance: NDArray, end_covariance: NDArray, rotvec: NDArray, blend: float,
+                        constants: tuple) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """One control cycle from the kinematics to the joint accelerations (``SkillController.step``).
 
-    ``rows`` (3, B) are the per-DoF basis rows (``Phi = rows kron I_d``), the weights ``mean``
-    (B d,) and ``covariance`` (B d, B d), the state ``y``, ``yd`` (d,); the tracker's ``noise``
-    (2d, 2d), ``[K D]`` (d, 2d), ``[K D I]`` (d, 3d) and ``gain_bounds`` (2, 2) (low, high) of
-    ``K~`` and ``D~``. Returns ``mu_a|x`` (d,), ``H mu_w|x`` (2d,), ``(Phi, Phid, Phidd) mu_w`` (3d,).
+    The position task: eq. 8-9 with bounded gains, as :meth:`kp_promp.controller.TrajectoryTracker.command`,
+    on the per-DoF basis rows ``rows`` (3, B) (``Phi = rows kron I_d``) and the weights ``mean``
+    (B d,) and ``covariance`` (B d, B d), at the hand's ``position`` (d,) and linear velocity.
+    The orientation task: the target ``Exp(blend rotvec) start_mean`` with the covariance blended
+    from ``start_covariance`` to ``end_covariance`` and eq. 10 at the hand's ``rotation`` (3, 3) and
+    angular velocity. The composition: ``SkillController._compose`` at the Jacobian (6, 7), its bias
+    ``Jdot dq`` (6,) and the joint state ``q``, ``dq`` (7,), bounded for the joint limits.
+
+    ``constants`` are the controller's, in this order: the tracker's noise (2d, 2d), ``[K D]``
+    (d, 2d), ``[K D I]`` (d, 3d) and gain bounds (2, 2); the orientation gain and error
+    covariance (3, 3), maximum angular velocity and damping; the row weights (6,), posture
+    Hessian (7, 7), weight, target (7,) and gains (2,), the joint position bounds and velocity
+    limits (7,), the period and the bound parameters (3,) of
+    :func:`kp_promp.safety.joint_acceleration_bounds` (C-contiguous float arrays and floats).
+
+    Returns ``ddq`` (7,), the reference ``H mu_w|x`` (2d,), the prior means ``(Phi, Phid, Phidd)
+    mu_w`` (3d,) and the target quaternion (4,).
     """
-    return _kernels["_tracking_command"](_floats(rows), _floats(mean), _floats(covariance), _floats(y), _floats(yd),
-                                         noise, design, gain_rows, gain_bounds)
-
-
-def angular_acceleration(rotation: NDArray, omega: NDArray, start_mean: NDArray, start_covariance: NDArray,
-                         end_covariance: NDArray, rotvec: NDArray, blend: float, gain: NDArray,
-                         error_covariance: NDArray, max_angular_velocity: float,
-                         damping: float) -> tuple[NDArray, NDArray]:
-    """The orientation task's angular acceleration (3,) and target quaternion (4,) (eq. 10).
-
-    The target is ``Exp(blend rotvec) start_mean`` with the covariance blended from
-    ``start_covariance`` to ``end_covariance``; ``rotation`` (3, 3) and ``omega`` (3,) are the
-    hand's; ``gain`` K_ori and ``error_covariance`` (3, 3) as :func:`kp_promp.orientation.angular_velocity_command`.
-    """
-    return _kernels["_angular_acceleration"](_floats(rotation), _floats(omega), _floats(start_mean),
-                                             _floats(start_covariance), _floats(end_covariance), _floats(rotvec),
-                                             float(blend), gain, error_covariance, float(max_angular_velocity),
-                                             float(damping))
-
-
-def composed_acceleration(jacobian: NDArray, bias: NDArray, task: NDArray, q: NDArray, dq: NDArray,
-                          row_weights: NDArray, posture_hessian: NDArray, posture_weight: float, posture: NDArray,
-                          posture_gains: NDArray, position_lower: NDArray, position_upper: NDArray,
-                          velocity_limit: NDArray, dt: float, bound_parameters: NDArray) -> NDArray:
-    """Joint accelerations (7,) of the task composition, bounded for the joint limits (``SkillController._compose``).
-
-    ``task`` (6,) is the linear then angular acceleration, ``bound_parameters`` (3,) the
-    margin, brake acceleration and velocity fraction of :func:`kp_promp.safety.joint_acceleration_bounds`.
-    """
-    return _kernels["_composed_acceleration"](_floats(jacobian), _floats(bias), _floats(task), _floats(q), _floats(dq),
-                                              row_weights, posture_hessian, float(posture_weight), posture,
-                                              posture_gains, position_lower, position_upper, velocity_limit,
-                                              float(dt), bound_parameters)
+    return _kernels["_cycle_accelerations"](
+        _floats(rows), _floats(mean), _floats(covariance), _floats(position), _floats(rotation), _floats(jacobian),
+        _floats(bias), _floats(q), _floats(dq), _floats(start_mean), _floats(start_covariance),
+        _floats(end_covariance), _floats(rotvec), float(blend), *constants)

@@ -67,8 +67,8 @@ update is computed in ``set_frames`` itself. :meth:`SkillController.hand_over` t
 update computed elsewhere (:meth:`SkillController.replan`).
 
 Compiled cycle: with ``compiled=True`` steps 3-4 (eq. 7-10 and the composition with its bounds) run
-on the kernels of :mod:`kp_promp.kernels`, the numpy code here and in :mod:`kp_promp.controller`
-staying the reference (the same to rounding); ``kp_controller`` runs it.
+in one call of :func:`kp_promp.kernels.cycle_accelerations`, the numpy code here and in
+:mod:`kp_promp.controller` staying the reference (the same to rounding); ``kp_controller`` runs it.
 """
 
 from __future__ import annotations
@@ -372,10 +372,15 @@ class SkillController:
         self._orientation_gain = gains.orientation_gain * eye
         self._orientation_error = gains.orientation_error_std**2 * eye
         self._friction_amplitude = gains.friction_compensation * JOINT_FRICTION
-        # the constants of _compose as kernels.composed_acceleration takes them (C-contiguous float arrays)
-        self._kernel_constants = (np.array(self._posture[1:]), *(np.ascontiguousarray(a, dtype=float) for a in (
-            self.limits.position_lower, self.limits.position_upper, self.limits.velocity)))
-        self._bound_parameters = np.array(JOINT_BOUND_PARAMETERS, dtype=float)
+        # the constants of the cycle as kernels.cycle_accelerations takes them (C-contiguous float arrays)
+        self._kernel_constants = (
+            *self.tracker.kernel_constants, self._orientation_gain, self._orientation_error,
+            float(gains.max_angular_velocity), float(gains.orientation_damping), self._row_weights,
+            self._posture_hessian, float(self._posture_weight), np.ascontiguousarray(self._posture[0], dtype=float),
+            np.array(self._posture[1:], dtype=float),
+            *(np.ascontiguousarray(limit, dtype=float)
+              for limit in (self.limits.position_lower, self.limits.position_upper, self.limits.velocity)),
+            float(dt), np.array(JOINT_BOUND_PARAMETERS, dtype=float))
         self._start: tuple[NDArray, NDArray] | None = None
         # what the fusion is conditioned on besides the frames: (context, component), replaced whole
         self._conditioning: tuple[NDArray | None, int | None] = (None, None)
@@ -484,7 +489,7 @@ class SkillController:
             return False
         if self._worker is not None and self._active is not None:
             if isinstance(self.model, FramedMixture):
-                self.model.frame_poses(frame_poses)  # a missing frame is refused here, as without the worker
+                self.model.check_frame_poses(frame_poses)  # a missing frame is refused here, as without the worker
             self._poses = dict(frame_poses)
             self._worker.submit(self._poses)
             return True
@@ -680,33 +685,50 @@ class SkillController:
         active = self._active
         position, rotation, jacobian, bias = self.robot.kinematics(q, dq)
         self._position = position
-        twist = jacobian @ dq
-        velocity, omega = twist[:3], twist[3:]
         rate = self._update_phase_rate(active, position, dt)
         events, hold = self._advance(dt, active.plan.key_times, dt if rate is None else rate[0] * dt)
         self._hold = hold
-        index = active.plan.link_index(self.phase)
-        link = active.plan.links[index]
-        tracking = self.tracker.command(active.link_weights[index], self.phase - link.start, position, velocity,
-                                        hold, link.basis, rate, compiled=self.compiled)
-        angular, target = self._angular_acceleration(active, rotation, omega)
-        ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
+        accelerations = self._compiled_accelerations if self.compiled else self._accelerations
+        ddq, reference, prior_reference, target = accelerations(active, q, dq, position, rotation, jacobian, bias,
+                                                                hold, rate)
         torque = (self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian, gripper_width)
                   + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
-        return StepResult(command, reason, self.phase, events, position, tracking.reference,
-                          tracking.prior_reference, target, self.done, retimed)
+        return StepResult(command, reason, self.phase, events, position, reference, prior_reference, target,
+                          self.done, retimed)
+
+    def _accelerations(self, active: PlanUpdate, q: NDArray, dq: NDArray, position: NDArray, rotation: NDArray,
+                       jacobian: NDArray, bias: NDArray, hold: bool, rate: tuple[float, float] | None
+                       ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Steps 3-4 of a cycle at the kinematics: ``ddq`` (7,) of the composed tasks, the position
+        reference and the prior's (3,), the orientation target (4,)."""
+        twist = jacobian @ dq
+        index = active.plan.link_index(self.phase)
+        link = active.plan.links[index]
+        tracking = self.tracker.command(active.link_weights[index], self.phase - link.start, position, twist[:3],
+                                        hold, link.basis, rate)
+        angular, target = self._angular_acceleration(active, rotation, twist[3:])
+        ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
+        return ddq, tracking.reference, tracking.prior_reference, target
+
+    def _compiled_accelerations(self, active: PlanUpdate, q: NDArray, dq: NDArray, position: NDArray,
+                                rotation: NDArray, jacobian: NDArray, bias: NDArray, hold: bool,
+                                rate: tuple[float, float] | None) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """:meth:`_accelerations` in one call of :func:`kp_promp.kernels.cycle_accelerations`."""
+        index = active.plan.link_index(self.phase)
+        link, weights = active.plan.links[index], active.link_weights[index]
+        n, blend = self._orientation_blend(active)
+        start, end = active.orientations[n], active.orientations[n + 1]
+        ddq, reference, prior, target = kernels.cycle_accelerations(
+            self.tracker.rows(self.phase - link.start, hold, link.basis, rate), weights.mean, weights.covariance,
+            position, rotation, jacobian, bias, q, dq, start.mean, start.covariance, end.covariance,
+            active.rotvecs[n], blend, self._kernel_constants)
+        d = position.shape[0]
+        return ddq, reference[:d], prior[:d], target
 
     def _angular_acceleration(self, active: PlanUpdate, rotation: NDArray, omega: NDArray) -> tuple[NDArray, NDArray]:
         """The orientation task (3,): ``-D_ori (omega - omega_d)`` with eq. 10's ``omega_d`` towards the
         interpolated key orientation, and that target's mean (4,)."""
-        if self.compiled:
-            n, blend = self._orientation_blend(active)
-            start, end = active.orientations[n], active.orientations[n + 1]
-            return kernels.angular_acceleration(rotation, omega, start.mean, start.covariance, end.covariance,
-                                                active.rotvecs[n], blend, self._orientation_gain,
-                                                self._orientation_error, self.gains.max_angular_velocity,
-                                                self.gains.orientation_damping)
         target = self._orientation_target(active)
         omega_d = angular_velocity_command(quat.from_matrix(rotation), target, self._orientation_gain,
                                            self._orientation_error, self.gains.max_angular_velocity)
@@ -738,10 +760,6 @@ class SkillController:
         of the rows' weights (the tasks' inverse variances).
         """
         target, stiffness, damping = self._posture
-        if self.compiled:
-            return kernels.composed_acceleration(jacobian, bias, np.concatenate([linear, angular]), q, dq,
-                                                 self._row_weights, self._posture_hessian, self._posture_weight,
-                                                 target, *self._kernel_constants, self.dt, self._bound_parameters)
         weighted = jacobian.T * self._row_weights  # J^T W, (7, 6)
         hessian = weighted @ jacobian + self._posture_hessian
         gradient = weighted @ (np.concatenate([linear, angular]) - bias) \

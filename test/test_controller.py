@@ -468,11 +468,13 @@ def test_the_compiled_kernels_equal_their_numpy_references_on_random_inputs():
         t, y, yd = rng.uniform(0, basis.duration), rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.1
         hold, rate = bool(rng.integers(2)), (rng.uniform(0.2, 1.0), rng.normal()) if rng.integers(2) else None
         expected = tracker.command(random_weights, t, y, yd, hold, rate=rate)
-        result = tracker.command(random_weights, t, y, yd, hold, rate=rate, compiled=True)
-        for name in ("acceleration", "reference", "reference_velocity", "prior_reference"):
+        acceleration, reference, prior = kernels._kernels["_tracking_command"](
+            tracker.rows(t, hold, rate=rate), random_weights.mean, random_weights.covariance, y, yd,
+            *tracker.kernel_constants)
+        for name, got in (("acceleration", acceleration), ("reference", reference[:3]),
+                          ("reference_velocity", reference[3:]), ("prior_reference", prior[:3])):
             want = getattr(expected, name)
-            np.testing.assert_allclose(getattr(result, name), want, rtol=1e-12,
-                                       atol=1e-12 * max(1.0, np.abs(want).max()), err_msg=name)
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(want).max()), err_msg=name)
     # the solve: Cholesky, and LU where the matrix is not positive definite, as kp_promp.linalg.solve_spd
     for matrix in (np.diag([2.0, 1.0, 3.0]) + 0.1, np.diag([2.0, -1.0, 3.0]) + 0.1):
         rhs = rng.normal(size=(3, 2))
