@@ -27,6 +27,18 @@ def test_arm_state_matches_joints_by_name_in_any_order(prefix):
     assert state.finger_width == pytest.approx(0.7 + 0.8) and state.stamp == 3.5
 
 
+def test_arm_state_follows_a_change_of_the_names_order_and_refuses_a_missing_joint_every_time():
+    """The name layout is worked out once per order of names: another order is another layout."""
+    positions = np.arange(9) * 0.1
+    for order in ([0, 1, 2, 3, 4, 5, 6, 7, 8], [8, 7, 6, 5, 4, 3, 2, 1, 0], [0, 1, 2, 3, 4, 5, 6, 7, 8]):
+        state = arm_state(joint_state([JOINT_NAMES[i] for i in order], positions[order]))
+        np.testing.assert_array_equal(state.q, positions[:7])
+        assert state.finger_width == pytest.approx(1.5)
+    for _ in range(2):
+        with pytest.raises(ValueError, match=r"missing joints \['panda_joint4'\]"):
+            arm_state(joint_state([n for n in JOINT_NAMES if n != "panda_joint4"], np.zeros(8)))
+
+
 def test_arm_state_refuses_another_prefix_wrong_lengths_and_non_finite_values():
     with pytest.raises(ValueError, match="missing joints"):
         arm_state(joint_state(JOINT_NAMES, np.zeros(9)), FrankaNames("fr3"))

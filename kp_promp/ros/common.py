@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import sys
 import time
+from functools import lru_cache
 from typing import Callable, Mapping
 
 import numpy as np
+from numpy.typing import NDArray
 import rclpy
 from geometry_msgs.msg import Pose as PoseMsg
 from geometry_msgs.msg import PoseStamped
@@ -74,23 +76,39 @@ def arm_state(message: JointState, names: FrankaNames = PANDA_NAMES) -> ArmState
     Raises ``ValueError`` naming what is wrong: a missing arm joint, lengths that do not
     match the names, non-finite values. Missing finger joints give a width of NaN.
     """
-    received = list(message.name)
+    received = tuple(message.name)
     if len(message.position) != len(received) or (len(message.velocity) not in (0, len(received))):
         raise ValueError(f"joint state: {len(received)} names but {len(message.position)} positions and "
                          f"{len(message.velocity)} velocities")
+    arm, fingers = _joint_layout(received, names)
+    position = np.asarray(message.position, dtype=float)
+    velocity = np.asarray(message.velocity, dtype=float) if len(message.velocity) else np.zeros(len(received))
+    q, dq = position[arm], velocity[arm]
+    if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+        raise ValueError("joint state: non-finite position or velocity of an arm joint")
+    width = float("nan") if fingers is None else float(position[fingers].sum())
+    return ArmState(q, dq, width, stamp_seconds(message.header))
+
+
+@lru_cache(maxsize=16)
+def _joint_layout(received: tuple[str, ...], names: FrankaNames) -> tuple[NDArray, NDArray | None]:
+    """Where in ``received`` the arm joints (7,) and the two finger joints (2,) are (None unless both are).
+
+    A robot sends the same names in every message: this is worked out once per order of names
+    (1 kHz), not per message. ValueError for a missing arm joint (not cached: raised every time).
+    """
     index = {name: i for i, name in enumerate(received)}
     missing = [j for j in names.arm_joints if j not in index]
     if missing:
         raise ValueError(f"joint state: missing joints {missing}")
-    arm = [index[j] for j in names.arm_joints]
-    position = np.asarray(message.position, dtype=float)
-    velocity = np.asarray(message.velocity, dtype=float) if len(message.velocity) else np.zeros(len(received))
-    q, dq = position[arm], velocity[arm]
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-        raise ValueError("joint state: non-finite position or velocity of an arm joint")
     fingers = [index[j] for j in names.finger_joints if j in index]
-    width = float(np.sum(position[fingers])) if len(fingers) == len(names.finger_joints) else float("nan")
-    return ArmState(q, dq, width, stamp_seconds(message.header))
+    arm = np.array([index[j] for j in names.arm_joints])
+    arm.setflags(write=False)  # shared by every call with these names
+    if len(fingers) != len(names.finger_joints):
+        return arm, None
+    finger_index = np.array(fingers)
+    finger_index.setflags(write=False)
+    return arm, finger_index
 
 
 def stamp_seconds(header) -> float:
