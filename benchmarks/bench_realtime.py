@@ -16,10 +16,11 @@ periods next to the goals (p99.9 < 1 ms, < 0.1 % missed).
 each camera pose on its worker thread instead of in the pose callback). ``--realtime-priority N``
 runs the 1 kHz threads of both processes under SCHED_FIFO N (their ``realtime_priority``);
 ``--cpu-dma-latency US`` makes both hold a PM QoS request (their ``cpu_dma_latency``: 0 keeps
-the CPUs polling instead of halting while they wait).
+the CPUs polling instead of halting while they wait); ``--sim-cpus 0 --controller-cpus 1`` pins
+each process to its CPUs (their ``cpu_affinity``).
 
 Usage: ``.venv/bin/python benchmarks/bench_realtime.py [--seconds 60] [--background-fusion]
-[--realtime-priority N] [--cpu-dma-latency US]``
+[--realtime-priority N] [--cpu-dma-latency US] [--sim-cpus LIST] [--controller-cpus LIST]``
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ def main() -> int:
     parser.add_argument("--background-fusion", action="store_true", help="kp_controller's background_fusion:=true")
     parser.add_argument("--realtime-priority", type=int, default=0, help="realtime_priority of sim and controller")
     parser.add_argument("--cpu-dma-latency", type=int, default=-1, help="cpu_dma_latency (us) of sim and controller")
+    parser.add_argument("--sim-cpus", default="", help="the sim's cpu_affinity, e.g. 0 or 0,1 (default: any CPU)")
+    parser.add_argument("--controller-cpus", default="", help="the controller's cpu_affinity (default: any CPU)")
     args = parser.parse_args()
     domain = claim_domain()
     from std_msgs.msg import String
@@ -59,9 +62,11 @@ def main() -> int:
     processes = [subprocess.Popen([str(bin_dir / name), "--ros-args", *extra], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.STDOUT)
                  for name, extra in (("sim_bridge", ["-p", "mode:=realtime", "-p", "scenario:=demo1",
-                                                     "-p", "report_period:=1.0", *realtime]),
+                                                     "-p", "report_period:=1.0", *realtime,
+                                                     "-p", f"cpu_affinity:=[{args.sim_cpus}]"]),
                                      ("kp_controller", ["-p", "payload_mass:=1.0", *realtime, "-p",
-                                                        f"background_fusion:={str(args.background_fusion).lower()}"]))]
+                                                        f"background_fusion:={str(args.background_fusion).lower()}",
+                                                        "-p", f"cpu_affinity:=[{args.controller_cpus}]"]))]
     client = RosClient("bench_realtime")
     windows, ends = [], []
     node = client.node

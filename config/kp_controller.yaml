@@ -62,6 +62,8 @@ kp_controller:
     realtime_priority: 0
     # us: while the node runs, no CPU enters an idle state slower than this to wake from (a PM QoS request on /dev/cpu_dma_latency, as cyclictest makes; 0: the CPUs poll instead of halting, the fastest wake-up for the 1 kHz thread, and the most power); it holds for the whole machine; -1: no request. Not permitted by the system: a warning [-1 <= value <= 2000000000; read-only]
     cpu_dma_latency: -1
+    # CPU numbers that every thread of the node's process runs on (the middleware's too), as ros2_control's cpu_affinity: a core of its own (isolcpus) keeps other 1 kHz processes off the cycle's CPU and caches; empty: any CPU. Not permitted (a CPU outside the process's set): a warning [read-only]
+    cpu_affinity: []
     # prefix of the joint and link names: panda or fr3 (franka_ros2's FR3) (read-only)
     joint_prefix: panda
     # the robot's URDF; empty: the robot_description topic when one is published, else the bundled Panda (read-only)

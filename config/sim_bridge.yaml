@@ -57,6 +57,8 @@ sim_bridge:
     realtime_priority: 0
     # us: while the node runs, no CPU enters an idle state slower than this to wake from (a PM QoS request on /dev/cpu_dma_latency, as cyclictest makes; 0: the CPUs poll instead of halting, the fastest wake-up for the 1 kHz thread, and the most power); it holds for the whole machine; -1: no request. Not permitted by the system: a warning [-1 <= value <= 2000000000; read-only]
     cpu_dma_latency: -1
+    # CPU numbers that every thread of the node's process runs on (the middleware's too), as ros2_control's cpu_affinity: a core of its own (isolcpus) keeps other 1 kHz processes off the cycle's CPU and caches; empty: any CPU. Not permitted (a CPU outside the process's set): a warning [read-only]
+    cpu_affinity: []
     # open MuJoCo's passive viewer (needs a display; headless with a warning without) [read-only]
     viewer: false
     # the recorder node whose start_demo, insert_here and finish_demo the viewer's Home, Insert and End keys call [read-only]

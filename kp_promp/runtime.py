@@ -1,4 +1,5 @@
-"""Process-level settings: small dense linear algebra, real-time scheduling of a thread, CPU wake-up latency.
+"""Process-level settings: small dense linear algebra, real-time scheduling of a thread, CPU wake-up
+latency, the CPUs a process runs on.
 
 Every matrix in this package is tiny (at most a few hundred rows). Multi-threaded
 OpenBLAS only adds synchronisation to such calls, and when other processes load the
@@ -17,6 +18,11 @@ is slow (measured here, a VM with the ``haltpoll`` idle driver: a fixed numpy wo
 out of such idle states while the loop runs, with a PM QoS request on ``/dev/cpu_dma_latency``
 (``cyclictest`` makes one by default; tuned's ``latency-performance`` profile too):
 :func:`request_cpu_latency`. It costs power, and holds for the whole machine while it is open.
+
+Two 1 kHz processes on the same CPUs (the sim and the controller, or a robot's control loop and
+the controller) also take each other's CPU at the wrong moment and run on each other's caches;
+real-time set-ups give each its own core (``isolcpus``, ros2_control's ``cpu_affinity``):
+:func:`pin_process`.
 """
 
 from __future__ import annotations
@@ -24,9 +30,10 @@ from __future__ import annotations
 import os
 import struct
 from functools import lru_cache
+from typing import Sequence
 
-__all__ = ["CpuLatencyRequest", "check_cpu_latency", "check_realtime_priority", "realtime_scheduling",
-           "request_cpu_latency", "single_threaded_blas"]
+__all__ = ["CpuLatencyRequest", "check_cpu_affinity", "check_cpu_latency", "check_realtime_priority", "pin_process",
+           "realtime_scheduling", "request_cpu_latency", "single_threaded_blas"]
 
 #: SCHED_FIFO priorities a thread may ask for (Linux: 1-99; 0 asks for none)
 REALTIME_PRIORITIES = (0, 99)
@@ -132,3 +139,37 @@ def request_cpu_latency(microseconds: int, device: str = CPU_LATENCY_DEVICE
         os.close(descriptor)
         return None, f"CPU latency request of {microseconds} us refused by {device}: {error}"
     return CpuLatencyRequest(descriptor, microseconds), None
+
+
+def check_cpu_affinity(cpus: Sequence[int]) -> str | None:
+    """Why ``cpus`` are not CPU numbers of this machine (0..n-1), or None."""
+    count = os.cpu_count() or 1
+    wrong = sorted({int(cpu) for cpu in cpus if not 0 <= int(cpu) < count})
+    return f"CPUs {wrong} do not exist: this machine has CPUs 0..{count - 1}" if wrong else None
+
+
+def pin_process(cpus: Sequence[int]) -> str | None:
+    """Run every thread of this process (the middleware's too), and the threads they start later, on
+    ``cpus`` only; empty: leave them as they are.
+
+    Returns None on success, else why not (a CPU this process may not use, e.g. outside its
+    cgroup's set): the caller warns and runs on as it was. Linux only.
+    """
+    if not cpus:
+        return None
+    if (problem := check_cpu_affinity(cpus)) is not None:
+        return problem
+    if not hasattr(os, "sched_setaffinity"):
+        return "this platform has no sched_setaffinity"
+    wanted, allowed = {int(cpu) for cpu in cpus}, os.sched_getaffinity(0)
+    if not wanted <= allowed:
+        return f"CPUs {sorted(wanted - allowed)} are not available to this process (it may use {sorted(allowed)})"
+    pinned: set[int] = set()
+    while threads := {int(tid) for tid in os.listdir("/proc/self/task")} - pinned:  # until none started meanwhile
+        for tid in threads:
+            try:
+                os.sched_setaffinity(tid, wanted)  # a thread id: that thread (Linux)
+            except ProcessLookupError:  # ended meanwhile
+                pass
+        pinned |= threads
+    return None

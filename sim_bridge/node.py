@@ -140,7 +140,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from kp_promp.robot import BASE_FRAME, JOINT_NAMES, TORQUE_LIMITS
-from kp_promp.ros.common import CPU_LATENCY_SPEC, ThrottledLog, hold_cpu_latency, run_node
+from kp_promp.ros.common import CPU_AFFINITY_SPEC, CPU_LATENCY_SPEC, ThrottledLog, hold_cpu_latency, pin_node, run_node
 from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic
 from kp_promp.ros.parameters import Spec, declare_parameters
 from kp_promp.runtime import realtime_scheduling
@@ -216,6 +216,7 @@ PARAMETERS: dict[str, Spec] = {
                                  "rtprio limit for the user); 0: the normal policy. Not permitted by the system: "
                                  "a warning, and the normal policy", low=0, high=99, read_only=True),
     "cpu_dma_latency": CPU_LATENCY_SPEC,
+    "cpu_affinity": CPU_AFFINITY_SPEC,
     "viewer": Spec(False, "open MuJoCo's passive viewer (needs a display; headless with a warning without)",
                    read_only=True),
     "recorder": Spec("kp_recorder", "the recorder node whose start_demo, insert_here and finish_demo the "
@@ -281,6 +282,7 @@ class SimBridgeNode(Node):
         self._truth_period = self._period_of(self._settings["ground_truth_rate"])
         self._next_truth = 0.0
         self._divergences = 0  # of the scene's, reported so far
+        pin_node(self, self._settings["cpu_affinity"])  # before the threads below: they inherit it
         self._cpu_latency = hold_cpu_latency(self, self._settings["cpu_dma_latency"])
         # the 1 kHz path on a thread of its own (kp_promp.ros.dedicated); _on_command takes the lock itself
         self._commands = DedicatedSubscriptions(

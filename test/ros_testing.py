@@ -98,6 +98,21 @@ def holds_cpu_latency_request(pid: int) -> bool:
     return CPU_LATENCY_DEVICE in links
 
 
+def thread_cpus(pid: int) -> set[tuple[int, ...]]:
+    """The distinct CPU sets the threads of process ``pid`` may run on."""
+    cpus = set()
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            cpus.add(tuple(sorted(os.sched_getaffinity(int(tid)))))
+        except ProcessLookupError:  # ended meanwhile
+            pass
+    return cpus
+
+
+#: The CPU a node test pins a node to: the last one (the test runner's workers go on using all)
+PIN_CPU = (os.cpu_count() or 1) - 1
+
+
 def cpu_latency_permitted() -> bool:
     """Whether this machine lets this user make a PM QoS CPU latency request (tried and ended at once)."""
     from kp_promp.runtime import request_cpu_latency

@@ -13,6 +13,7 @@ the previous command again, until all are zero; then zeros until the end, for ``
 
 import json
 import math
+import os
 import signal
 
 import numpy as np
@@ -28,8 +29,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
-from ros_testing import (cpu_latency_permitted, fifo_priorities, holds_cpu_latency_request, node_lines,
-                         realtime_permitted)
+from ros_testing import (PIN_CPU, cpu_latency_permitted, fifo_priorities, holds_cpu_latency_request, node_lines,
+                         realtime_permitted, thread_cpus)
 from synthetic import demo_set
 
 from kp_promp.model import KPModel, learn
@@ -305,11 +306,13 @@ def test_a_signal_stops_safely_then_exits(ros, launch, long_model, signals):
     assert "Traceback" not in controller.output()
 
 
-def test_the_1khz_thread_runs_at_the_realtime_priority_and_cpu_latency_asked_for(ros, launch):
+def test_the_1khz_thread_runs_at_the_realtime_priority_cpu_latency_and_cpus_asked_for(ros, launch):
     """realtime_priority:=7: the thread of the joint states and the cycle (one, no other) is SCHED_FIFO 7;
     cpu_dma_latency:=0: the node holds a PM QoS request; or for each, the node warns that the system does not
-    permit it and runs on."""
-    controller = Controller(ros, launch, "-p", "realtime_priority:=7", "-p", "cpu_dma_latency:=0")
+    permit it and runs on; cpu_affinity: every thread of the process on that CPU."""
+    controller = Controller(ros, launch, "-p", "realtime_priority:=7", "-p", "cpu_dma_latency:=0",
+                            "-p", f"cpu_affinity:=[{PIN_CPU}]")
+    assert thread_cpus(controller.process.pid) == {(PIN_CPU,)}, controller.output()
     if realtime_permitted():
         assert ros.spin_until(lambda: fifo_priorities(controller.process.pid) == [7], 15.0), controller.output()
     else:
@@ -475,6 +478,9 @@ def _start_up_cases():
             cases.append((name, repr(spec.high * 2), "must be <="))
             cases.append((name, repr(_below(spec)), "must be >"))
             cases.append((name, "fast", "expected"))
+        elif name == "cpu_affinity":
+            cases += [(name, "[-1]", "do not exist"), (name, f"[{os.cpu_count()}]", "do not exist"),
+                      (name, "[a, b]", "expected integer[]"), (name, "0", "expected integer[]")]
         else:
             cases.append((name, "[1drill]" if name == "frames" else "bad topic", "not a valid"))
             cases.append((name, "5", "expected"))

@@ -3,11 +3,13 @@
 
 import os
 import struct
+import subprocess
+import sys
 import threading
 
 import pytest
 
-from kp_promp.runtime import CPU_LATENCY_DEVICE, realtime_scheduling, request_cpu_latency
+from kp_promp.runtime import CPU_LATENCY_DEVICE, check_cpu_affinity, realtime_scheduling, request_cpu_latency
 
 
 def on_a_thread(function):
@@ -66,3 +68,36 @@ def test_no_cpu_latency_request_for_minus_one_and_the_range_is_checked(tmp_path)
             request_cpu_latency(bad)
     request, problem = request_cpu_latency(10, device=str(tmp_path / "absent"))
     assert request is None and "does not exist" in problem
+
+
+#: In a process of its own (pinning this one would pin the test run): a thread started before, the
+#: call, a thread started after; every thread's CPUs, then a CPU the process may not use.
+PIN_SCRIPT = """
+import json, os, threading
+from kp_promp.runtime import pin_process
+stop = threading.Event()
+before = threading.Thread(target=stop.wait); before.start()
+result = {"problem": pin_process([1])}
+after = threading.Thread(target=stop.wait); after.start()
+result["cpus"] = sorted({tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir("/proc/self/task")})
+for tid in os.listdir("/proc/self/task"):
+    os.sched_setaffinity(int(tid), {0})
+result["refused"] = pin_process([1])
+stop.set()
+print(json.dumps(result))
+"""
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setaffinity"), reason="needs 2 CPUs (Linux)")
+def test_pin_process_pins_every_thread_and_those_started_later_or_says_why_not():
+    import json
+    out = subprocess.run([sys.executable, "-c", PIN_SCRIPT], capture_output=True, text=True, check=True).stdout
+    result = json.loads(out)
+    assert result["problem"] is None and result["cpus"] == [[1]]
+    assert "CPUs [1] are not available to this process (it may use [0])" == result["refused"]
+
+
+def test_cpu_numbers_beyond_the_machine_are_refused():
+    count = os.cpu_count()
+    assert check_cpu_affinity([0, count - 1]) is None
+    assert check_cpu_affinity([count, -1]) == f"CPUs [-1, {count}] do not exist: this machine has CPUs 0..{count - 1}"

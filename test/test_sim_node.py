@@ -18,7 +18,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
-from ros_testing import cpu_latency_permitted, fifo_priorities, holds_cpu_latency_request, realtime_permitted
+from ros_testing import (PIN_CPU, cpu_latency_permitted, fifo_priorities, holds_cpu_latency_request,
+                         realtime_permitted, thread_cpus)
 
 from kp_promp.robot import PandaModel
 from sim_bridge.camera import CameraConfig
@@ -196,13 +197,14 @@ def test_realtime_sim_publishes_how_the_controller_kept_up(ros, launch):
     assert all(0.0 < latency < 1e6 * (end - begin) for latency in answered["latency_us"])
 
 
-def test_the_physics_and_command_threads_run_at_the_realtime_priority_and_cpu_latency_asked_for(ros, launch):
+def test_the_physics_and_command_threads_run_at_the_realtime_priority_cpu_latency_and_cpus_asked_for(ros, launch):
     """realtime_priority:=5: the physics thread and the command thread are SCHED_FIFO 5 (no other thread is);
     cpu_dma_latency:=0: the sim holds a PM QoS request; or for each, the sim warns that the system does not
-    permit it and runs on."""
+    permit it and runs on; cpu_affinity: every thread of the process on that CPU."""
     sim = launch("sim_bridge", "--ros-args", "-p", "mode:=realtime", "-p", "realtime_priority:=5",
-                 "-p", "cpu_dma_latency:=0")
+                 "-p", "cpu_dma_latency:=0", "-p", f"cpu_affinity:=[{PIN_CPU}]")
     JointStates(ros).wait()
+    assert thread_cpus(sim.pid) == {(PIN_CPU,)}, sim.output()
     if realtime_permitted():
         assert ros.spin_until(lambda: fifo_priorities(sim.pid) == [5, 5], 15.0), sim.output()
     else:

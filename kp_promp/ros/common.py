@@ -28,12 +28,13 @@ from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from kp_promp.robot import BASE_FRAME, PANDA_NAMES, FrankaNames
 from kp_promp.ros.parameters import Spec
-from kp_promp.runtime import CPU_LATENCIES, CpuLatencyRequest, request_cpu_latency
+from kp_promp.runtime import CPU_LATENCIES, CpuLatencyRequest, check_cpu_affinity, pin_process, request_cpu_latency
 from kp_promp.transforms import Pose
 from kp_promp.validation import plausible_position
 
@@ -174,6 +175,23 @@ CPU_LATENCY_SPEC = Spec(-1, "us: while the node runs, no CPU enters an idle stat
                             "instead of halting, the fastest wake-up for the 1 kHz thread, and the most power); it "
                             "holds for the whole machine; -1: no request. Not permitted by the system: a warning",
                         low=CPU_LATENCIES[0], high=CPU_LATENCIES[1], read_only=True)
+
+
+#: The CPUs of a node with a 1 kHz thread (:func:`kp_promp.runtime.pin_process`)
+CPU_AFFINITY_SPEC = Spec([], "CPU numbers that every thread of the node's process runs on (the middleware's too), "
+                             "as ros2_control's cpu_affinity: a core of its own (isolcpus) keeps other 1 kHz "
+                             "processes off the cycle's CPU and caches; empty: any CPU. Not permitted (a CPU "
+                             "outside the process's set): a warning", check=check_cpu_affinity, read_only=True,
+                         empty_kind=Parameter.Type.INTEGER_ARRAY)
+
+
+def pin_node(node: Node, cpus: list[int]) -> None:
+    """Pin the node's process to ``cpus`` (:data:`CPU_AFFINITY_SPEC`), or warn why not."""
+    problem = pin_process(cpus)
+    if problem is not None:
+        node.get_logger().warning(f"cpu_affinity: {problem}; the process runs on any CPU")
+    elif cpus:
+        node.get_logger().info(f"every thread of this process runs on CPUs {sorted(set(cpus))}")
 
 
 def hold_cpu_latency(node: Node, microseconds: int) -> CpuLatencyRequest | None:

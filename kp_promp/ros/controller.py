@@ -132,9 +132,9 @@ from kp_promp import kernels
 from kp_promp.context import context_objects, context_values
 from kp_promp.model import KPModel
 from kp_promp.robot import PandaModel, panda_limits
-from kp_promp.ros.common import (CPU_LATENCY_SPEC, EVENT_LOG, LATCHED, RELIABLE, SENSOR, STREAM, ThrottledLog,
-                                 arm_state, frame_pose_from_msg, hold_cpu_latency, pose_to_msg, run_node,
-                                 stamp_seconds)
+from kp_promp.ros.common import (CPU_AFFINITY_SPEC, CPU_LATENCY_SPEC, EVENT_LOG, LATCHED, RELIABLE, SENSOR, STREAM,
+                                 ThrottledLog, arm_state, frame_pose_from_msg, hold_cpu_latency, pin_node, pose_to_msg,
+                                 run_node, stamp_seconds)
 from kp_promp.ros.dedicated import DedicatedSubscriptions, Topic, serialized
 from kp_promp.ros.description import DESCRIPTION_SPECS, RobotDescription
 from kp_promp.ros.parameters import Spec, declare_parameters
@@ -244,6 +244,7 @@ PARAMETER_SPECS: dict[str, Spec] = {
                                  "permitted by the system: a warning, and the normal policy",
                               low=0, high=99, read_only=True),
     "cpu_dma_latency": CPU_LATENCY_SPEC,
+    "cpu_affinity": CPU_AFFINITY_SPEC,
     **DESCRIPTION_SPECS,
 }
 #: ``name -> (default, description)``, as test_nodes reads it.
@@ -354,6 +355,7 @@ class ControllerNode(Node):
         # the poses first: one that came before a joint state is fused before that state's cycle
         topics = [Topic(PoseStamped, f"{name}/pose", functools.partial(self._on_pose, name), SENSOR)
                   for name in self._frames]
+        pin_node(self, value("cpu_affinity"))  # before the threads below: they inherit it
         self._cpu_latency = hold_cpu_latency(self, value("cpu_dma_latency"))
         self._dedicated = DedicatedSubscriptions(
             self, [*topics, Topic(JointState, "joint_states", self._on_joint_state, RELIABLE)], self._callback_lock,

@@ -39,7 +39,7 @@ class Spec:
     ``low``/``high`` bound a number (inclusive; ``low_open`` makes the lower bound exclusive,
     for "positive"); ``choices`` lists the allowed strings; ``check`` is any further rule;
     ``constraints`` says the rule in words for the descriptor; ``read_only``: read once at
-    start-up.
+    start-up; ``empty_kind``: the ROS type of an empty list default (it has no element type).
     """
 
     default: Any
@@ -51,6 +51,7 @@ class Spec:
     check: Check | None = None
     constraints: str = ""
     read_only: bool = False
+    empty_kind: Parameter.Type = Parameter.Type.STRING_ARRAY
 
     @property
     def is_double(self) -> bool:
@@ -58,9 +59,9 @@ class Spec:
 
     @property
     def kind(self) -> Parameter.Type:
-        """The ROS type; an empty list default is a string array (a list of names, e.g. none)."""
+        """The ROS type; an empty list default is ``empty_kind`` (by default a string array: a list of names)."""
         if isinstance(self.default, list) and not self.default:
-            return Parameter.Type.STRING_ARRAY
+            return self.empty_kind
         return Parameter.Type.from_parameter_value(self.default)
 
     def descriptor(self) -> ParameterDescriptor:
