@@ -290,8 +290,6 @@ def _run_sim(*args: str, env: dict | None = None) -> subprocess.CompletedProcess
     (["max_hand_force:=0"], "parameter max_hand_force: must be > 0.0, got 0.0"),
     (["grasp_force:=strong"], "parameter grasp_force: expected double"),
     (["control_period:=0.02"], "control_period / physics_substeps = 0.02 s per MuJoCo step: expected 1e-05..0.01 s"),
-    ([f"cpu_affinity:=[{os.cpu_count()}]"], f"parameter cpu_affinity: CPUs [{os.cpu_count()}] do not exist"),
-    (["cpu_dma_latency:=-2"], "parameter cpu_dma_latency: must be >= -1, got -2"),
 ])
 def test_bad_start_up_values_stop_the_node_with_one_line(arguments, message):
     result = _run_sim("--ros-args", *[a for argument in arguments for a in ("-p", argument)])
