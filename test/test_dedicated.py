@@ -217,3 +217,50 @@ def test_drain_handles_what_was_received_before_the_stop_and_nothing_after(ros, 
         assert received.values == list(range(10))  # (1-9 on this thread, unless the thread took them before its sleep)
     finally:
         subscriptions.destroy()
+
+
+def test_a_topic_that_was_empty_at_a_wake_gets_its_turn_while_another_never_empties(ros, node):
+    """ordered=False: a flood on ``a`` that the (slow) callback never catches up with must not starve ``b``,
+    whose message came after the wake: it is handled while the flood goes on (a recorder's events among
+    its 1 kHz topics; an event that waits longer than its lifespan is gone)."""
+    flooding, seen_b = threading.Event(), threading.Event()
+    during_flood = []
+    depth = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+    def slow_a(message: Int64) -> None:
+        time.sleep(0.001)  # the load: slower than the flood comes
+
+    def on_b(message: Int64) -> None:
+        during_flood.append(flooding.is_set())
+        seen_b.set()
+
+    subscriptions = DedicatedSubscriptions(node, [Topic(Int64, "a", slow_a, depth), Topic(Int64, "b", on_b, depth)],
+                                           ordered=False, gather=0.002)
+    try:
+        a = ros.node.create_publisher(Int64, "/robot1/a", depth)
+        b = ros.node.create_publisher(Int64, "/robot1/b", depth)
+        assert ros.spin_until(lambda: a.get_subscription_count() and b.get_subscription_count()
+                              and subscriptions.get_publisher_count(0) and subscriptions.get_publisher_count(1),
+                              TIMEOUT)
+
+        def flood() -> None:
+            k = 0
+            while not seen_b.is_set() and k < 100_000:  # (a hang guard: about TIMEOUT at this rate)
+                a.publish(Int64(data=k))
+                k += 1
+                time.sleep(0.0002)
+            flooding.clear()
+
+        flooding.set()
+        flooder = threading.Thread(target=flood)
+        flooder.start()
+        for _ in range(200):  # a backlog on a first
+            a.publish(Int64(data=-1))
+        b.publish(Int64(data=1))
+        assert seen_b.wait(TIMEOUT)
+        flooder.join(TIMEOUT)
+        assert during_flood == [True], "b waited until the flood on a ended"
+    finally:
+        flooding.clear()
+        seen_b.set()
+        subscriptions.destroy()

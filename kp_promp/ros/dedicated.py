@@ -51,6 +51,7 @@ from kp_promp.runtime import check_realtime_priority, realtime_scheduling
 __all__ = ["DedicatedSubscriptions", "Topic", "serialized"]
 
 _WAKE_NS = 100_000_000  # the thread also looks at the context's state this often (a shutdown elsewhere)
+_TURNS = 16  # rounds of turns (ordered=False) between two waits: a wait with topics ready returns at once
 
 
 def serialized(lock: threading.Lock | threading.RLock, callback: Callable[..., Any]) -> Callable[..., Any]:
@@ -101,10 +102,12 @@ class DedicatedSubscriptions:
     lock : the lock the node's other callbacks hold (every callback here holds it), or None when the
         callbacks are thread-safe.
     ordered : keep the priorities (above). ``False`` (a recorder of many topics): after each wake, the
-        topics the wait found ready take turns, one message each, until all are empty; a message
-        then costs one take, not one per topic before it.
-    gather : s to sleep after the messages of a wake are handled, so that the next wake finds several
-        (a recorder, for which latency does not matter: a wake costs more than a take). 0: none.
+        topics the wait found ready take turns, one message each, until all are empty or 16 rounds
+        are done (then it waits again, so that a topic that was empty at the wake is not starved);
+        a message then costs one take, not one per topic before it.
+    gather : s to sleep after the messages of a wake are all handled, so that the next wake finds
+        several (a recorder, for which latency does not matter: a wake costs more than a take); not
+        while behind. 0: none.
     priority : SCHED_FIFO priority of the thread (:func:`kp_promp.runtime.realtime_scheduling`), 0: the
         normal policy. Refused by the system: a warning, and the thread runs under the normal policy.
     """
@@ -257,9 +260,14 @@ class DedicatedSubscriptions:
                     while self._take_first_pending(entries):
                         pass
                 elif ready := self._ready(wait_set, entries):  # (not a wake by add() or a stop)
-                    while ready and not self._stopping.is_set():
+                    # at most _TURNS rounds, then wait again: a topic empty at this wake is not starved by
+                    # others that never empty (a flood faster than the callbacks; an event that waited past
+                    # its lifespan would be gone)
+                    for _ in range(_TURNS):
                         ready = [entry for entry in ready if self._take(entry)]
-                    if self._gather > 0.0:
+                        if not ready or self._stopping.is_set():
+                            break
+                    if self._gather > 0.0 and not ready:  # (not while behind)
                         self._stopping.wait(self._gather)
             except Exception as error:  # noqa: BLE001 - rcl errors once the context is shut down
                 if self._stopping.is_set() or not context.ok():
