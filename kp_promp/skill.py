@@ -688,22 +688,22 @@ class SkillController:
         rate = self._update_phase_rate(active, position, dt)
         events, hold = self._advance(dt, active.plan.key_times, dt if rate is None else rate[0] * dt)
         self._hold = hold
+        index = active.plan.link_index(self.phase)
         accelerations = self._compiled_accelerations if self.compiled else self._accelerations
-        ddq, reference, prior_reference, target = accelerations(active, q, dq, position, rotation, jacobian, bias,
-                                                                hold, rate)
+        ddq, reference, prior_reference, target = accelerations(active, index, q, dq, position, rotation, jacobian,
+                                                                bias, hold, rate)
         torque = (self.robot.inverse_dynamics(q, dq, ddq) + self._payload_torque(jacobian, gripper_width)
                   + self._friction(dq + ddq * dt))
         command, reason = self.guard.apply(torque)
         return StepResult(command, reason, self.phase, events, position, reference, prior_reference, target,
                           self.done, retimed)
 
-    def _accelerations(self, active: PlanUpdate, q: NDArray, dq: NDArray, position: NDArray, rotation: NDArray,
-                       jacobian: NDArray, bias: NDArray, hold: bool, rate: tuple[float, float] | None
-                       ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Steps 3-4 of a cycle at the kinematics: ``ddq`` (7,) of the composed tasks, the position
-        reference and the prior's (3,), the orientation target (4,)."""
+    def _accelerations(self, active: PlanUpdate, index: int, q: NDArray, dq: NDArray, position: NDArray,
+                       rotation: NDArray, jacobian: NDArray, bias: NDArray, hold: bool,
+                       rate: tuple[float, float] | None) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Steps 3-4 of a cycle at the kinematics, on the plan's link ``index``: ``ddq`` (7,) of the
+        composed tasks, the position reference and the prior's (3,), the orientation target (4,)."""
         twist = jacobian @ dq
-        index = active.plan.link_index(self.phase)
         link = active.plan.links[index]
         tracking = self.tracker.command(active.link_weights[index], self.phase - link.start, position, twist[:3],
                                         hold, link.basis, rate)
@@ -711,11 +711,10 @@ class SkillController:
         ddq = self._compose(q, dq, jacobian, bias, tracking.acceleration, angular)
         return ddq, tracking.reference, tracking.prior_reference, target
 
-    def _compiled_accelerations(self, active: PlanUpdate, q: NDArray, dq: NDArray, position: NDArray,
+    def _compiled_accelerations(self, active: PlanUpdate, index: int, q: NDArray, dq: NDArray, position: NDArray,
                                 rotation: NDArray, jacobian: NDArray, bias: NDArray, hold: bool,
                                 rate: tuple[float, float] | None) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """:meth:`_accelerations` in one call of :func:`kp_promp.kernels.cycle_accelerations`."""
-        index = active.plan.link_index(self.phase)
         link, weights = active.plan.links[index], active.link_weights[index]
         n, blend = self._orientation_blend(active)
         start, end = active.orientations[n], active.orientations[n + 1]
