@@ -10,6 +10,7 @@ import threading
 import pytest
 
 from kp_promp.runtime import CPU_LATENCY_DEVICE, check_cpu_affinity, realtime_scheduling, request_cpu_latency
+from ros_testing import holds_cpu_latency_request
 
 
 def on_a_thread(function):
@@ -55,9 +56,8 @@ def test_a_cpu_latency_request_holds_until_closed_or_is_told_why_not():
     with request:
         assert problem is None and request.microseconds == 0
         assert current_cpu_latency() == 0  # the strictest of all requests: ours
-        descriptor = request._descriptor
-    with pytest.raises(OSError):  # closed: the kernel dropped the request with the file
-        os.fstat(descriptor)
+        assert holds_cpu_latency_request(os.getpid())
+    assert not holds_cpu_latency_request(os.getpid())  # closed: the kernel dropped the request with the file
     request.close()  # again: nothing happens
 
 
