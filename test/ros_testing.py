@@ -109,8 +109,8 @@ def thread_cpus(pid: int) -> set[tuple[int, ...]]:
     return cpus
 
 
-#: The CPU a node test pins a node to: the last one (the test runner's workers go on using all)
-PIN_CPU = (os.cpu_count() or 1) - 1
+#: The CPU a node test pins a node to: the last one this process may use (the test runner's workers go on using all)
+PIN_CPU = max(os.sched_getaffinity(0))
 
 
 def cpu_latency_permitted() -> bool:

@@ -73,28 +73,32 @@ def test_no_cpu_latency_request_for_minus_one_and_the_range_is_checked(tmp_path)
 #: In a process of its own (pinning this one would pin the test run): a thread started before, the
 #: call, a thread started after; every thread's CPUs, then a CPU the process may not use.
 PIN_SCRIPT = """
-import json, os, threading
+import json, os, sys, threading
 from kp_promp.runtime import pin_process
+first, last = int(sys.argv[1]), int(sys.argv[2])
 stop = threading.Event()
 before = threading.Thread(target=stop.wait); before.start()
-result = {"problem": pin_process([1])}
+result = {"problem": pin_process([last])}
 after = threading.Thread(target=stop.wait); after.start()
 result["cpus"] = sorted({tuple(sorted(os.sched_getaffinity(int(t)))) for t in os.listdir("/proc/self/task")})
 for tid in os.listdir("/proc/self/task"):
-    os.sched_setaffinity(int(tid), {0})
-result["refused"] = pin_process([1])
+    os.sched_setaffinity(int(tid), {first})
+result["refused"] = pin_process([last])
 stop.set()
 print(json.dumps(result))
 """
 
 
-@pytest.mark.skipif((os.cpu_count() or 1) < 2 or not hasattr(os, "sched_setaffinity"), reason="needs 2 CPUs (Linux)")
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs 2 CPUs this process may use (Linux)")
 def test_pin_process_pins_every_thread_and_those_started_later_or_says_why_not():
     import json
-    out = subprocess.run([sys.executable, "-c", PIN_SCRIPT], capture_output=True, text=True, check=True).stdout
+    first, last = min(os.sched_getaffinity(0)), max(os.sched_getaffinity(0))
+    out = subprocess.run([sys.executable, "-c", PIN_SCRIPT, str(first), str(last)], capture_output=True, text=True,
+                         check=True).stdout
     result = json.loads(out)
-    assert result["problem"] is None and result["cpus"] == [[1]]
-    assert "CPUs [1] are not available to this process (it may use [0])" == result["refused"]
+    assert result["problem"] is None and result["cpus"] == [[last]]
+    assert f"CPUs [{last}] are not available to this process (it may use [{first}])" == result["refused"]
 
 
 def test_cpu_numbers_beyond_the_machine_are_refused():
